@@ -1,0 +1,1 @@
+"""Hydra configuration of wnepo, shipped inside the wheel as ``wnepo.conf``."""
