@@ -8,4 +8,8 @@ Subpackages:
     algos     the seven methods of the paper's §4.1.3, behind a registry
 """
 
+from wnepo._gl import configure_gl as _configure_gl
+
+_configure_gl()
+
 __version__ = "0.1.0"

@@ -1,0 +1,2 @@
+# Uniformly random normalised actions in [-1, 1].
+name: random

@@ -1,0 +1,8 @@
+# The weighted trajectory buffer (§3.1, Eq. 6): whole trajectories in, the lowest-scored whole trajectory out.
+kind: weighted
+capacity: 600               # §4.1.2: capacity of D, read as 600 trajectories
+max_transitions: null       # set (e.g. 600) for the other reading of §4.1.2: 600 transitions
+alpha: [0.4, 0.5, 0.1]      # weights of R(τ), var(r) and T in W(τ)
+gamma: 0.99                 # discount of R(τ)
+sampler: slice              # transition | slice | score
+slice_len: 50

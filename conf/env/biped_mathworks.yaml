@@ -1,0 +1,3 @@
+# The biped with MathWorks' densities: 500 kg/m³ torso and legs, 1000 kg/m³ feet.
+name: biped_mathworks
+options: {}

@@ -1,0 +1,3 @@
+# dm_control's stock planar walker, for comparison with public results (1000 steps of 25 ms).
+name: walker-walk
+options: {}

@@ -1,0 +1,2 @@
+# TorchRL's TensorboardLogger (pip install "wnepo[tensorboard]"): RUN_DIR/logs/
+backend: tensorboard

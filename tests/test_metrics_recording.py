@@ -1,0 +1,80 @@
+"""Episode metrics and the training recorder, on hand-made TensorDicts with known answers."""
+
+import csv
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from wnepo.metrics import EpisodeMetrics, episode_metrics, summarize
+from wnepo.recording import EpisodeRecorder
+
+
+def make_episode(rewards, x_start=0.0, dx=0.1, action=0.5, fell=False, traj_id=0):
+    """An episode of len(rewards) steps whose torso advances dx per step."""
+    T = len(rewards)
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    terminated = done.clone() if fell else torch.zeros_like(done)
+    x = x_start + dx * torch.arange(T + 1, dtype=torch.float32).unsqueeze(-1)
+    return TensorDict({
+        "action": torch.full((T, 6), action),
+        "torso_x": x[:-1],
+        ("collector", "traj_ids"): torch.full((T,), traj_id),
+        "next": {"reward": torch.tensor(rewards, dtype=torch.float32).unsqueeze(-1), "torso_x": x[1:],
+                 "done": done, "terminated": terminated, "truncated": done & ~terminated},
+    }, batch_size=[T])
+
+
+def test_episode_metrics_match_hand_computation():
+    m = episode_metrics(make_episode([1.0, 2.0, 3.0], x_start=0.5, dx=0.25, action=0.5, fell=True))
+    assert m == EpisodeMetrics(return_=6.0, distance_m=pytest.approx(0.75), steps=3, effort=3 * 6 * 0.25,
+                               fell=True)
+
+
+def test_effort_counts_the_clamped_action():
+    m = episode_metrics(make_episode([0.0, 0.0], action=2.0))
+    assert m.effort == pytest.approx(2 * 6 * 1.0)
+
+
+def test_summarize_uses_population_std_and_fall_rate():
+    trials = [EpisodeMetrics(1.0, 1.0, 10, 0.0, True), EpisodeMetrics(3.0, 2.0, 20, 0.0, False)]
+    s = summarize(trials)
+    assert s["eval_return_mean"] == 2.0 and s["eval_return_std"] == 1.0
+    assert s["eval_steps_mean"] == 15.0 and s["eval_fall_rate"] == 0.5
+
+
+def test_recorder_joins_episodes_split_across_batches(tmp_path):
+    a = make_episode([1.0] * 5, traj_id=0)
+    b = make_episode([2.0] * 3, traj_id=1)
+    c = make_episode([3.0] * 4, traj_id=2)
+    stream = torch.cat([a, b, c])
+    with EpisodeRecorder(tmp_path, max_episodes=10, progress=False) as rec:
+        for part in (stream[:2], stream[2:7], stream[7:12]):  # a and c split, b whole inside the 2nd
+            rec.record_batch(part)
+    rows = list(csv.DictReader((tmp_path / "curve.csv").open()))
+    assert [float(r["return"]) for r in rows] == [5.0, 6.0, 12.0]
+    assert [int(r["steps"]) for r in rows] == [5, 3, 4]
+    assert [int(r["env_steps"]) for r in rows] == [5, 8, 12]
+    assert rec.episodes == 3 and rec.env_steps == 12
+
+
+def test_recorder_stops_counting_at_the_budget(tmp_path):
+    stream = torch.cat([make_episode([1.0] * 2, traj_id=i) for i in range(5)])
+    with EpisodeRecorder(tmp_path, max_episodes=3, progress=False) as rec:
+        rec.record_batch(stream)
+        assert rec.exhausted
+    assert rec.episodes == 3 and rec.env_steps == 6
+
+
+def test_recorder_env_step_budget(tmp_path):
+    stream = torch.cat([make_episode([1.0] * 4, traj_id=i) for i in range(5)])
+    with EpisodeRecorder(tmp_path, max_episodes=100, max_env_steps=8, progress=False) as rec:
+        rec.record_batch(stream)
+    assert rec.episodes == 2 and rec.exhausted
+
+
+@pytest.mark.parametrize("episodes,steps", [(0, None), (-1, None), (5, 0)])
+def test_recorder_rejects_bad_budgets(tmp_path, episodes, steps):
+    with pytest.raises(ValueError, match="budget"):
+        EpisodeRecorder(tmp_path, max_episodes=episodes, max_env_steps=steps, progress=False)

@@ -1,0 +1,109 @@
+"""What every method of §4.1.3 implements, and what the train entry point hands it.
+
+The entry point (:mod:`wnepo.train`) builds a :class:`RunContext`, asks the registry for the algorithm named
+by ``cfg.algo.name``, calls :meth:`Algorithm.train` (which must record every training episode through
+``run.recorder`` and stop when ``run.recorder.exhausted``), then evaluates
+:meth:`Algorithm.evaluation_policy` with the protocol of :mod:`wnepo.evaluate` and writes the results.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from wnepo.envs import make_env
+from wnepo.recording import EpisodeRecorder
+
+
+@dataclass
+class RunContext:
+    """Everything an algorithm may use besides its own config.
+
+    Attributes:
+        cfg: the whole composed config.
+        run_dir: the run directory (Hydra's output dir).
+        recorder: records training episodes and owns the budget.
+        logger: a TorchRL logger, or None.
+    """
+
+    cfg: DictConfig
+    run_dir: Path
+    recorder: EpisodeRecorder
+    logger: Any = None
+    summary: dict = field(default_factory=dict)
+
+    @property
+    def env_options(self) -> dict:
+        return OmegaConf.to_container(self.cfg.env.options, resolve=True) or {}
+
+    def make_env(self, seed_offset: int = 0, **kwargs):
+        """A training env of the configured name and options, seeded with ``cfg.seed + seed_offset``."""
+        options = {**self.env_options, **kwargs}
+        return make_env(self.cfg.env.name, seed=int(self.cfg.seed) + seed_offset, device=self.cfg.device,
+                        **options)
+
+    def env_factory(self, **kwargs):
+        """A picklable zero-argument env constructor for collectors (seeded by the collector)."""
+        return EnvFactory(self.cfg.env.name, {**self.env_options, **kwargs}, self.cfg.device)
+
+
+@dataclass(frozen=True)
+class EnvFactory:
+    """Picklable ``() -> env`` (multi-process collectors spawn their workers)."""
+
+    name: str
+    options: dict
+    device: str = "cpu"
+
+    def __call__(self):
+        return make_env(self.name, device=self.device, **self.options)
+
+
+class Algorithm(ABC):
+    """A training method: interacts with the env through ``run``, then hands over a policy to evaluate."""
+
+    name: ClassVar[str]
+
+    def __init__(self, cfg: DictConfig, run: RunContext):
+        self.cfg = cfg
+        self.run = run
+
+    @abstractmethod
+    def train(self) -> None:
+        """Train until ``self.run.recorder.exhausted``; record every training episode."""
+
+    @abstractmethod
+    def evaluation_policy(self, trial: int) -> tuple[Any, dict]:
+        """The policy for evaluation trial ``trial`` and extra ``make_env`` options for its env.
+
+        Network methods return the same policy for every trial and ``{}``; trajectory-centric methods may
+        return the controller of one initial condition and ``{"condition": i}``.
+        """
+
+    def state_dict(self) -> dict:
+        """What a checkpoint of the trained method holds (tensors and plain data only)."""
+        return {}
+
+    def save_checkpoint(self, path: Path) -> Path:
+        """Write :meth:`state_dict` atomically (write, then rename) to ``path``."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        torch.save({"algo": self.name, "state": self.state_dict()}, tmp)
+        tmp.replace(path)
+        return path
+
+    def load_checkpoint(self, path: Path) -> None:
+        """Restore from :meth:`save_checkpoint` without executing pickled code (``weights_only=True``)."""
+        payload = torch.load(Path(path), weights_only=True)
+        if payload.get("algo") != self.name:
+            raise ValueError(f"checkpoint {path} is of algo {payload.get('algo')!r}, not {self.name!r}")
+        self.load_state_dict(payload["state"])
+
+    def load_state_dict(self, state: dict) -> None:
+        """Inverse of :meth:`state_dict`."""

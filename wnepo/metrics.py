@@ -1,0 +1,75 @@
+"""Per-episode measurements shared by training curves and the evaluation protocol (§4.2.2).
+
+An episode is a TensorDict of batch size ``[T]`` as TorchRL envs produce it (``env.rollout`` or one
+trajectory of a collector batch), with the keys of :mod:`wnepo.envs.factory`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from tensordict import TensorDictBase
+
+#: Columns of ``eval_trials.csv`` and the per-episode part of ``curve.csv``, in order.
+METRIC_FIELDS = ("return_", "distance_m", "steps", "effort", "fell")
+
+
+@dataclass(frozen=True)
+class EpisodeMetrics:
+    """What one episode achieved.
+
+    Attributes:
+        return_: undiscounted sum of the step rewards (Eq. 26 on the biped).
+        distance_m: forward displacement of the torso's centre of mass, end minus start, in metres.
+        steps: number of control steps until the episode ended (400 for a full 10 s biped episode).
+        effort: control effort Σ_t Σ_i u_{t,i}², in normalised action units (the reward's Σu²).
+        fell: whether the episode ended by termination (a fall) rather than by the time limit.
+    """
+
+    return_: float
+    distance_m: float
+    steps: int
+    effort: float
+    fell: bool
+
+    def as_row(self) -> dict:
+        row = asdict(self)
+        row["return"] = row.pop("return_")
+        return row
+
+
+def episode_metrics(episode: TensorDictBase) -> EpisodeMetrics:
+    """Measure one episode.
+
+    Args:
+        episode: TensorDict ``[T]`` with ``"torso_x"`` ``(T, 1)``, ``"action"`` ``(T, dU)``,
+            ``("next", "reward")`` ``(T, 1)``, ``("next", "torso_x")`` and ``("next", "terminated")``.
+    """
+    if episode.ndim != 1 or episode.shape[0] == 0:
+        raise ValueError(f"an episode must be a non-empty TensorDict of batch size [T], got {episode.shape}")
+    reward = episode.get(("next", "reward"))
+    action = episode.get("action").to(torch.float64)
+    start_x = episode.get("torso_x")[0].item()
+    end_x = episode.get(("next", "torso_x"))[-1].item()
+    return EpisodeMetrics(
+        return_=float(reward.to(torch.float64).sum()),
+        distance_m=float(end_x - start_x),
+        steps=int(episode.shape[0]),
+        effort=float(action.clamp(-1.0, 1.0).pow(2).sum()),
+        fell=bool(episode.get(("next", "terminated"))[-1].item()),
+    )
+
+
+def summarize(trials: list[EpisodeMetrics], prefix: str = "eval_") -> dict:
+    """Mean and population std of every metric over trials, plus the fall rate (``results.json`` keys)."""
+    if not trials:
+        raise ValueError("no trials to summarize")
+    out = {}
+    for field in ("return_", "distance_m", "steps", "effort"):
+        values = torch.tensor([getattr(t, field) for t in trials], dtype=torch.float64)
+        name = field.rstrip("_")
+        out[f"{prefix}{name}_mean"] = float(values.mean())
+        out[f"{prefix}{name}_std"] = float(values.std(unbiased=False))
+    out[f"{prefix}fall_rate"] = sum(t.fell for t in trials) / len(trials)
+    return out

@@ -1,0 +1,113 @@
+"""Training-side bookkeeping: every finished training episode becomes a row of ``curve.csv``, a point of the
+TorchRL logger's learning curve, and a tick of the progress bar; the recorder also owns the budget.
+
+Collectors hand out flat ``[N]`` batches in which an episode may start in one batch and end in a later one.
+:meth:`EpisodeRecorder.record_batch` keeps the unfinished tail of each trajectory (keyed by
+``("collector", "traj_ids")``) until its ``("next", "done")`` step arrives, so every episode is counted once
+and whole.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from tqdm.auto import tqdm
+
+from wnepo.metrics import EpisodeMetrics, episode_metrics
+
+CURVE_FIELDS = ("episode", "env_steps", "source", "return", "distance_m", "steps", "effort", "fell")
+
+
+class EpisodeRecorder:
+    """Writes ``curve.csv``, logs the learning curve and enforces the episode / env-step budget.
+
+    Args:
+        run_dir: the run directory; ``curve.csv`` is written there.
+        max_episodes: the episode budget (``budget.episodes``).
+        max_env_steps: optional env-step budget (``budget.env_steps``).
+        logger: an optional TorchRL logger (``log_scalar(name, value, step)``).
+        progress: show a tqdm progress bar.
+    """
+
+    def __init__(self, run_dir: Path, max_episodes: int, max_env_steps: int | None = None, logger=None,
+                 progress: bool = True):
+        if max_episodes <= 0:
+            raise ValueError(f"budget.episodes must be > 0, got {max_episodes}")
+        if max_env_steps is not None and max_env_steps <= 0:
+            raise ValueError(f"budget.env_steps must be > 0 or null, got {max_env_steps}")
+        self.path = Path(run_dir) / "curve.csv"
+        self.max_episodes = max_episodes
+        self.max_env_steps = max_env_steps
+        self.logger = logger
+        self.episodes = 0
+        self.env_steps = 0
+        self.history: list[dict] = []
+        self._pending: dict[int, list[TensorDictBase]] = {}
+        self._start = time.perf_counter()
+        self._file = self.path.open("w", newline="")
+        self._writer = csv.DictWriter(self._file, fieldnames=CURVE_FIELDS)
+        self._writer.writeheader()
+        self._bar = tqdm(total=max_episodes, unit="ep", desc="train", disable=not progress, dynamic_ncols=True)
+
+    @property
+    def exhausted(self) -> bool:
+        """True once either budget is spent."""
+        return self.episodes >= self.max_episodes or (
+            self.max_env_steps is not None and self.env_steps >= self.max_env_steps
+        )
+
+    def record_episode(self, episode: TensorDictBase, source: str = "policy") -> EpisodeMetrics:
+        """Record one whole training episode (batch size ``[T]``)."""
+        metrics = episode_metrics(episode)
+        self.episodes += 1
+        self.env_steps += metrics.steps
+        row = {"episode": self.episodes, "env_steps": self.env_steps, "source": source, **metrics.as_row()}
+        self.history.append(row)
+        self._writer.writerow(row)
+        self._file.flush()
+        if self.logger is not None:
+            for name in ("return", "distance_m", "steps", "effort"):
+                self.logger.log_scalar(f"train/{name}", float(row[name]), step=self.episodes)
+            self.logger.log_scalar("train/env_steps", float(self.env_steps), step=self.episodes)
+        elapsed = max(time.perf_counter() - self._start, 1e-9)
+        self._bar.update(1)
+        self._bar.set_postfix(ret=f"{metrics.return_:.1f}", dist=f"{metrics.distance_m:.2f}m",
+                              sps=f"{self.env_steps / elapsed:.0f}", src=source, refresh=False)
+        return metrics
+
+    def record_batch(self, batch: TensorDictBase, source: str = "policy") -> list[EpisodeMetrics]:
+        """Record every episode that ends in a flat ``[N]`` collector batch; keep unfinished ones pending.
+
+        Steps of an episode still running when the budget runs out are not counted: the budget counts
+        whole episodes, and ``env_steps`` is the sum of their lengths.
+        """
+        batch = batch.reshape(-1)
+        done = batch.get(("next", "done")).reshape(-1)
+        traj_ids = batch.get(("collector", "traj_ids"), None)
+        if traj_ids is None:
+            traj_ids = torch.cumsum(done.long(), 0) - done.long()
+        traj_ids = traj_ids.reshape(-1)
+        finished = []
+        for traj_id in torch.unique_consecutive(traj_ids).tolist():
+            steps = batch[traj_ids == traj_id]
+            self._pending.setdefault(traj_id, []).append(steps)
+            if bool(steps.get(("next", "done"))[-1]):
+                parts = self._pending.pop(traj_id)
+                episode = parts[0] if len(parts) == 1 else torch.cat(parts)
+                if not self.exhausted:
+                    finished.append(self.record_episode(episode, source=source))
+        return finished
+
+    def close(self) -> None:
+        self._bar.close()
+        self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -1,0 +1,142 @@
+"""Videos of a policy walking, and the ``wnepo-render`` command.
+
+MuJoCo renders offscreen through OpenGL: on a CPU machine install Debian's ``libosmesa6`` and use
+``MUJOCO_GL=osmesa``; on a GPU use ``MUJOCO_GL=egl``. :func:`wnepo._gl.default_gl_backend` picks one when
+``MUJOCO_GL`` is unset. Without GL, :class:`GLUnavailableError` says what to install; training then writes a
+note instead of the video.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from wnepo._gl import configure_gl
+
+GL_HELP = ("no OpenGL for offscreen rendering: on a CPU machine `apt-get install libosmesa6` and set "
+           "MUJOCO_GL=osmesa; on a GPU machine set MUJOCO_GL=egl")
+
+
+class GLUnavailableError(RuntimeError):
+    """MuJoCo could not create an offscreen GL context."""
+
+
+def _physics(env):
+    return env.base_env._env.physics
+
+
+def record_frames(env, policy, *, max_steps: int = 400, height: int = 240, width: int = 320,
+                  camera: int | str = 0, frame_every: int = 2) -> tuple[list[np.ndarray], list]:
+    """Run one deterministic episode and render a frame after the reset and after every ``frame_every``-th
+    step (software GL renders a frame in tens of milliseconds; 2 gives 20 frames per simulated second).
+
+    Returns:
+        ``(frames, steps)``: ``frames`` is a list of ``(height, width, 3)`` uint8 arrays; ``steps`` the
+        per-step TensorDicts (for plots of the walk).
+    """
+    physics = _physics(env)
+    td = env.reset()
+    try:
+        frames = [physics.render(height, width, camera_id=camera)]
+    except Exception as err:  # dm_control raises several types when no GL context can be made
+        raise GLUnavailableError(f"{GL_HELP} ({type(err).__name__}: {err})") from err
+    steps = []
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(max_steps):
+            td = env.step(policy(td))
+            steps.append(td.clone())
+            if len(steps) % frame_every == 0:
+                frames.append(physics.render(height, width, camera_id=camera))
+            if bool(td.get(("next", "done")).any()):
+                break
+            td = step_mdp(td)
+    return frames, steps
+
+
+def write_video(frames: list[np.ndarray], path: Path, fps: int = 20) -> Path:
+    """MP4 through imageio-ffmpeg when installed (``pip install "wnepo[video]"``), else a GIF through Pillow.
+
+    Returns the path written (its suffix says which format was used).
+    """
+    path = Path(path)
+    try:
+        import imageio.v2 as imageio
+
+        mp4 = path.with_suffix(".mp4")
+        with imageio.get_writer(mp4, fps=fps, macro_block_size=8) as writer:
+            for frame in frames:
+                writer.append_data(frame)
+        return mp4
+    except (ImportError, RuntimeError, OSError):
+        from PIL import Image
+
+        gif = path.with_suffix(".gif")
+        images = [Image.fromarray(f) for f in frames]
+        images[0].save(gif, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+        return gif
+
+
+def render_policy(env, policy, path: Path, *, max_steps: int = 400, frame_every: int = 2) -> Path:
+    """One deterministic episode of ``policy`` in ``env`` as a real-time video at ``path``.
+
+    The suffix of the returned path says which format was written. The frame rate follows from the env's
+    control step (25 ms on the biped and walker) and ``frame_every``.
+    """
+    frames, _ = record_frames(env, policy, max_steps=max_steps, frame_every=frame_every)
+    control_timestep = env.base_env._env.control_timestep()
+    return write_video(frames, path, fps=max(1, round(1.0 / (control_timestep * frame_every))))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``wnepo-render RUN_DIR [--out FILE]`` or ``wnepo-render --env biped --algo zero``: one episode as video."""
+    configure_gl()
+    parser = argparse.ArgumentParser(prog="wnepo-render", description=main.__doc__)
+    parser.add_argument("run_dir", type=Path, nargs="?", help="a finished run (uses its final checkpoint)")
+    parser.add_argument("--env", default="biped", help="env name when no run_dir is given")
+    parser.add_argument("--algo", default="zero", choices=["zero", "random"], help="policy when no run_dir")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=None, help="output file (default: RUN_DIR/walk.mp4)")
+    args = parser.parse_args(argv)
+
+    from wnepo.algos import ZeroPolicy
+    from wnepo.envs import make_env
+
+    try:
+        if args.run_dir is not None:
+            from omegaconf import OmegaConf
+
+            from wnepo.train import build_algorithm
+
+            cfg = OmegaConf.load(args.run_dir / ".hydra" / "config.yaml")
+            algo = build_algorithm(cfg, args.run_dir, recorder=None)
+            checkpoint = args.run_dir / "checkpoints" / "final.pt"
+            if checkpoint.is_file():
+                algo.load_checkpoint(checkpoint)
+            policy, extra = algo.evaluation_policy(0)
+            env = make_env(cfg.env.name, seed=args.seed, **{**(OmegaConf.to_container(cfg.env.options) or {}),
+                                                          **extra})
+            out = args.out or args.run_dir / "walk.mp4"
+        else:
+            from torchrl.envs.utils import RandomPolicy
+
+            env = make_env(args.env, seed=args.seed)
+            policy = ZeroPolicy(env.action_spec) if args.algo == "zero" else RandomPolicy(env.action_spec)
+            out = args.out or Path(f"{args.env}_{args.algo}.mp4")
+        written = render_policy(env, policy, out, max_steps=10_000)
+    except GLUnavailableError as err:
+        print(f"wnepo-render: {err}", file=sys.stderr)
+        return 3
+    except (FileNotFoundError, ValueError) as err:
+        print(f"wnepo-render: {err}", file=sys.stderr)
+        return 2
+    print(written)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
