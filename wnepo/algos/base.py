@@ -106,4 +106,6 @@ class Algorithm(ABC):
         self.load_state_dict(payload["state"])
 
     def load_state_dict(self, state: dict) -> None:
-        """Inverse of :meth:`state_dict`."""
+        """Inverse of :meth:`state_dict`; methods with state override both."""
+        if state:
+            raise ValueError(f"algo {self.name!r} keeps no state, but the checkpoint holds {sorted(state)}")

@@ -43,7 +43,8 @@ class _FixedPolicyAlgorithm(Algorithm):
 
     def train(self) -> None:
         collector = Collector(self.run.env_factory(), self._policy(),
-                              frames_per_batch=int(self.cfg.collector.frames_per_batch), total_frames=-1)
+                              frames_per_batch=int(self.cfg.collector.frames_per_batch), total_frames=-1,
+                              auto_register_policy_transforms=False)
         collector.set_seed(int(self.cfg.seed))
         try:
             for batch in collector:

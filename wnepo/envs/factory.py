@@ -75,7 +75,7 @@ def make_env(
 
 def _make_dm_env(name: str, *, seed: int | None, condition: int | None, **overrides: Any):
     if name in biped.PRESETS:
-        options = {**biped.PRESETS[name], **overrides}
+        options = {"preset": name, **overrides}
         if condition is not None:
             options["condition"] = condition
         return biped.walk(random=seed, **options)
@@ -84,11 +84,8 @@ def _make_dm_env(name: str, *, seed: int | None, condition: int | None, **overri
     if condition is not None:
         raise ValueError(f"condition= is only supported by the biped envs {BIPED_ENVS}, not {name!r}")
     domain, task = name.split("-", 1)
-    environment_kwargs = {}
-    if "time_limit" in overrides:
-        environment_kwargs["time_limit"] = overrides.pop("time_limit")
-    task_kwargs = {**overrides, "random": seed}
-    return suite.load(domain, task, task_kwargs=task_kwargs, environment_kwargs=environment_kwargs)
+    # Suite factories take time_limit and random as task keyword arguments.
+    return suite.load(domain, task, task_kwargs={**overrides, "random": seed})
 
 
 def _add_pipeline_observations(task) -> None:
