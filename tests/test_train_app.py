@@ -52,8 +52,13 @@ def test_run_directory_contract(tmp_path):
     assert (tmp_path / "curve.png").stat().st_size > 0
     assert (tmp_path / "checkpoints" / "final.pt").is_file()
     assert (tmp_path / "logs").is_dir()
-    videos = list(tmp_path.glob("walk.*"))
+    videos = list(tmp_path.glob("walk.mp4")) + list(tmp_path.glob("walk.gif"))
     assert videos or (tmp_path / "video_note.txt").read_text().startswith("No video")
+    walk = read_csv(tmp_path / "walk.csv")
+    assert len(walk) == 40 and float(walk[-1]["t"]) == pytest.approx(1.0)
+    assert all(float(r["torque_0"]) == 0.0 for r in walk)
+    assert {"y", "z", "vx", "contact_right", "contact_left"} <= set(walk[0])
+    assert float(walk[0]["contact_right"]) > 0  # standing on the floor
 
 
 def test_random_policy_on_walker(tmp_path):

@@ -30,32 +30,66 @@ def _physics(env):
     return env.base_env._env.physics
 
 
-def record_frames(env, policy, *, max_steps: int = 400, height: int = 240, width: int = 320,
-                  camera: int | str = 0, frame_every: int = 2) -> tuple[list[np.ndarray], list]:
-    """Run one deterministic episode and render a frame after the reset and after every ``frame_every``-th
-    step (software GL renders a frame in tens of milliseconds; 2 gives 20 frames per simulated second).
+def record_walk(env, policy, *, max_steps: int = 400, render: bool = True, height: int = 240, width: int = 320,
+                camera: int | str = 0, frame_every: int = 2) -> tuple[list[dict], list[np.ndarray]]:
+    """Run one deterministic episode; trace it step by step and, if ``render``, film it.
+
+    The trace is what the report's Figures 6 and 7 and its touchdown count need, one dict per control step:
+    ``t`` (s, after the step), ``action_0..5`` (normalised), ``torque_0..5`` (N·m, action × motor gear),
+    ``y``, ``z`` (root body CoM, m), ``x`` (m), ``vx`` (m/s, finite difference of x over the step), and
+    on the biped ``contact_right``, ``contact_left`` (normal force on each foot, N).
 
     Returns:
-        ``(frames, steps)``: ``frames`` is a list of ``(height, width, 3)`` uint8 arrays; ``steps`` the
-        per-step TensorDicts (for plots of the walk).
+        ``(trace, frames)``; ``frames`` holds ``(height, width, 3)`` uint8 images after the reset and after
+        every ``frame_every``-th step (software GL takes tens of milliseconds per frame), empty if not
+        ``render``.
+
+    Raises:
+        GLUnavailableError: ``render`` and no offscreen GL context can be made.
     """
     physics = _physics(env)
+    dt = env.base_env._env.control_timestep()
+    gear = physics.model.actuator_gear[:, 0].copy()
     td = env.reset()
-    try:
-        frames = [physics.render(height, width, camera_id=camera)]
-    except Exception as err:  # dm_control raises several types when no GL context can be made
-        raise GLUnavailableError(f"{GL_HELP} ({type(err).__name__}: {err})") from err
-    steps = []
+    frames = []
+    if render:
+        try:
+            frames.append(physics.render(height, width, camera_id=camera))
+        except Exception as err:  # dm_control raises several types when no GL context can be made
+            raise GLUnavailableError(f"{GL_HELP} ({type(err).__name__}: {err})") from err
+    trace = []
+    x_before = float(physics.data.xipos[1, 0])
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(max_steps):
+        for step in range(1, max_steps + 1):
             td = env.step(policy(td))
-            steps.append(td.clone())
-            if len(steps) % frame_every == 0:
+            action = td.get("action").clamp(-1, 1).tolist()
+            x, y, z = (float(v) for v in physics.data.xipos[1])
+            row = {"t": step * dt, **{f"action_{i}": a for i, a in enumerate(action)},
+                   **{f"torque_{i}": a * g for i, (a, g) in enumerate(zip(action, gear, strict=True))},
+                   "x": x, "y": y, "z": z, "vx": (x - x_before) / dt}
+            if hasattr(physics, "foot_contact_forces"):
+                right, left = physics.foot_contact_forces()
+                row.update(contact_right=float(right), contact_left=float(left))
+            trace.append(row)
+            x_before = x
+            if render and step % frame_every == 0:
                 frames.append(physics.render(height, width, camera_id=camera))
             if bool(td.get(("next", "done")).any()):
                 break
             td = step_mdp(td)
-    return frames, steps
+    return trace, frames
+
+
+def write_trace_csv(trace: list[dict], path: Path) -> Path:
+    """``walk.csv``: one row per control step of :func:`record_walk`'s trace."""
+    import csv
+
+    path = Path(path)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(trace[0]))
+        writer.writeheader()
+        writer.writerows(trace)
+    return path
 
 
 def write_video(frames: list[np.ndarray], path: Path, fps: int = 20) -> Path:
@@ -87,9 +121,14 @@ def render_policy(env, policy, path: Path, *, max_steps: int = 400, frame_every:
     The suffix of the returned path says which format was written. The frame rate follows from the env's
     control step (25 ms on the biped and walker) and ``frame_every``.
     """
-    frames, _ = record_frames(env, policy, max_steps=max_steps, frame_every=frame_every)
+    _, frames = record_walk(env, policy, max_steps=max_steps, frame_every=frame_every)
     control_timestep = env.base_env._env.control_timestep()
-    return write_video(frames, path, fps=max(1, round(1.0 / (control_timestep * frame_every))))
+    return write_video(frames, path, fps=video_fps(control_timestep, frame_every))
+
+
+def video_fps(control_timestep: float, frame_every: int) -> int:
+    """Frames per second that play a walk filmed every ``frame_every`` control steps in real time."""
+    return max(1, round(1.0 / (control_timestep * frame_every)))
 
 
 def main(argv: list[str] | None = None) -> int:

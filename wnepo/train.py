@@ -9,8 +9,9 @@ by default, or ``multirun/DATE/TIME/ALGO_ENV_sSEED`` for a sweep):
 * ``timing.json``: wall-clock seconds of training and evaluation;
 * ``curve.csv``: one row per training episode (episode, env_steps, source, return, distance_m, steps, ...);
 * ``eval_trials.csv``: one row per evaluation trial;
-* ``curve.png``: the learning curve; ``walk.mp4`` (or ``.gif``) of one evaluation walk where GL is available,
-  else ``video_note.txt`` saying why not;
+* ``curve.png``: the learning curve;
+* ``walk.csv``: a step-by-step trace of one evaluation walk (actions, torques, torso x/y/z, vx, foot contact
+  forces) and ``walk.mp4`` (or ``.gif``) of it where GL is available, else ``video_note.txt`` saying why not;
 * ``logs/``: the TorchRL logger's output (CSV by default); ``checkpoints/final.pt``; ``.hydra/``: the config.
 """
 
@@ -26,11 +27,11 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from wnepo.algos import RunContext, algorithm_class
-from wnepo.evaluate import evaluate_policy, write_trials_csv
+from wnepo.evaluate import MAX_EVAL_STEPS, evaluate_policy, write_trials_csv
 from wnepo.metrics import summarize
 from wnepo.plots import plot_learning_curve
 from wnepo.recording import EpisodeRecorder
-from wnepo.render import GLUnavailableError, configure_gl, render_policy
+from wnepo.render import GLUnavailableError, configure_gl, record_walk, video_fps, write_trace_csv, write_video
 
 
 class ConfigError(ValueError):
@@ -119,10 +120,9 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     if recorder.history:
         plot_learning_curve(recorder.history, run_dir / "curve.png",
                             title=f"{cfg.algo.name} on {cfg.env.name}, seed {cfg.seed}")
-    if cfg.video:
-        start = time.perf_counter()
-        write_walk_video(algo, cfg, run_dir, env_options)
-        timing["video_s"] = time.perf_counter() - start
+    start = time.perf_counter()
+    write_walk(algo, cfg, run_dir, env_options)
+    timing["walk_s"] = time.perf_counter() - start
     (run_dir / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
     return results
 
@@ -132,15 +132,25 @@ def run_summary(algo) -> dict:
     return dict(algo.run.summary)
 
 
-def write_walk_video(algo, cfg: DictConfig, run_dir: Path, env_options: dict) -> None:
+def write_walk(algo, cfg: DictConfig, run_dir: Path, env_options: dict) -> None:
+    """One evaluation walk (the first trial's env and policy): ``walk.csv`` always, ``walk.mp4`` if
+    ``cfg.video`` and GL is available, else ``video_note.txt`` saying why not."""
     from wnepo.envs import make_env
 
     policy, extra = algo.evaluation_policy(0)
     env = make_env(cfg.env.name, seed=int(cfg.seed) + int(cfg.eval.seed_offset), **{**env_options, **extra})
+    frame_every = 2
     try:
-        render_policy(env, policy, run_dir / "walk.mp4", max_steps=10_000)
-    except GLUnavailableError as err:
-        (run_dir / "video_note.txt").write_text(f"No video was rendered: {err}\n")
+        try:
+            trace, frames = record_walk(env, policy, max_steps=MAX_EVAL_STEPS, render=bool(cfg.video),
+                                        frame_every=frame_every)
+        except GLUnavailableError as err:
+            (run_dir / "video_note.txt").write_text(f"No video was rendered: {err}\n")
+            trace, frames = record_walk(env, policy, max_steps=MAX_EVAL_STEPS, render=False)
+        write_trace_csv(trace, run_dir / "walk.csv")
+        if frames:
+            write_video(frames, run_dir / "walk.mp4", fps=video_fps(env.base_env._env.control_timestep(),
+                                                                    frame_every))
     finally:
         env.close()
 
