@@ -7,4 +7,4 @@ options:
   contact_noise: 0.1          # relative σ of the Gaussian noise on contact stiffness and damping, per reset
   normalized_z_reward: false  # true: the paper's reading, ẑ = (z - z0)/0.05 inside Eq. 26's square
   joint_damping: 1.0          # N·m·s/rad
-  physics_timestep: 0.00125   # s; must divide Ts
+  physics_timestep: 0.000625  # s; must divide Ts (see wnepo.envs.biped.DEFAULT_PHYSICS_TIMESTEP for why)
