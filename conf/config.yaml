@@ -5,6 +5,7 @@ defaults:
   - algo: zero
   - buffer: weighted
   - logger: csv
+  - override hydra/launcher: local   # multirun (-m) runs jobs in parallel; also: ray, slurm
   - _self_
 
 seed: 0

@@ -12,7 +12,15 @@ by default, or ``multirun/DATE/TIME/ALGO_ENV_sSEED`` for a sweep):
 * ``curve.png``: the learning curve;
 * ``walk.csv``: a step-by-step trace of one evaluation walk (actions, torques, torso x/y/z, vx, foot contact
   forces) and ``walk.mp4`` (or ``.gif``) of it where GL is available, else ``video_note.txt`` saying why not;
+* ``iterations.csv`` (methods with controllers): one row per controller iteration, the columns
+  ``iteration, episodes, env_steps, controller_return, controller_distance_m, policy_return, policy_distance_m,
+  eta, kl`` (``episodes``/``env_steps`` cumulative at the iteration's end, ``eta`` the dual variable and
+  ``kl`` the KL divergence of the controller update; any value may be left empty);
+* ``imitation.csv`` (methods that imitate controllers): one row per imitation epoch, ``iteration, epoch, rmse``;
 * ``logs/``: the TorchRL logger's output (CSV by default); ``checkpoints/final.pt``; ``.hydra/``: the config.
+
+``wnepo-report`` (:mod:`wnepo.report`) reads these files; the column lists are also
+``wnepo.report.ITERATIONS_FIELDS`` and ``IMITATION_FIELDS``.
 """
 
 from __future__ import annotations
@@ -61,6 +69,7 @@ def validate_config(cfg: DictConfig) -> None:
         raise ConfigError(f"collector.frames_per_batch={cfg.collector.frames_per_batch!r} must be an integer > 0")
     if cfg.logger.backend not in ("csv", "tensorboard", "wandb", "none"):
         raise ConfigError(f"logger.backend={cfg.logger.backend!r} is unknown; valid: csv, tensorboard, wandb, none")
+    algorithm_class(cfg.algo.name).validate_config(cfg)
     # Env options are checked by building the dm_control task once: that compiles the model but runs no step.
     from wnepo.envs import make_env
 

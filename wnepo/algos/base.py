@@ -73,6 +73,15 @@ class Algorithm(ABC):
         self.cfg = cfg
         self.run = run
 
+    @classmethod
+    def validate_config(cls, cfg: DictConfig) -> None:
+        """Check this method's config keys before any env is built (called by :func:`wnepo.train.validate_config`).
+
+        Raise :class:`wnepo.train.ConfigError` with one line naming the key, its value and what is allowed.
+        The default checks nothing.
+        """
+        return None
+
     @abstractmethod
     def train(self) -> None:
         """Train until ``self.run.recorder.exhausted``; record every training episode."""

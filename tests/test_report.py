@@ -1,0 +1,319 @@
+"""``wnepo-report`` on a synthetic multirun directory whose every number is computed by hand, and unit tests of
+the touchdown counter and the convergence criterion."""
+
+import csv
+import json
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from wnepo import report
+from wnepo.report import convergence_episode, count_touchdowns, main, walk_touchdowns
+
+FIGURES = ("fig4.png", "fig5.png", "fig6.png", "fig7.png", "fig8.png")
+
+
+# ----------------------------------------------------------------------------------------- touchdown counter
+
+
+def test_touchdowns_by_hand():
+    # ground ground air air ground ground | air(1 step, a bounce) | ground ground
+    forces = [3, 3, 0, 0, 3, 3, 0, 3, 3]
+    assert count_touchdowns(forces, threshold=0.5, debounce=2) == 1
+    assert count_touchdowns(forces, threshold=0.5, debounce=1) == 2
+    assert count_touchdowns(forces, threshold=5.0, debounce=1) == 0  # never above the threshold
+    assert count_touchdowns([0.5, 0.5, 0.6, 0.6], threshold=0.5, debounce=2) == 1  # strictly above counts
+    assert count_touchdowns([0, 0, 2, 2, 2], debounce=3) == 1  # starts in the air: the landing counts
+    assert count_touchdowns([2, 2, 0, 0, 2, 2], debounce=3) == 0  # too short a swing to count
+    assert count_touchdowns([]) == 0
+    with pytest.raises(ValueError, match="debounce"):
+        count_touchdowns([1.0], debounce=0)
+
+
+def _signal(first_on_ground: bool, durations: list[int]) -> list[float]:
+    """Alternating ground (2 N) / air (0 N) phases of the given lengths, starting with ``first_on_ground``."""
+    forces, on_ground = [], first_on_ground
+    for length in durations:
+        forces += [2.0 if on_ground else 0.0] * length
+        on_ground = not on_ground
+    return forces
+
+
+@given(st.booleans(), st.lists(st.integers(3, 12), min_size=1, max_size=12))
+def test_touchdowns_are_air_to_ground_phase_changes(first_on_ground, durations):
+    expected = sum(1 for i in range(1, len(durations)) if (i % 2 == 0) == first_on_ground)
+    assert count_touchdowns(_signal(first_on_ground, durations), threshold=0.5, debounce=3) == expected
+
+
+@given(st.booleans(), st.lists(st.integers(4, 12), min_size=1, max_size=10), st.data())
+def test_short_glitches_do_not_count(first_on_ground, durations, data):
+    forces = _signal(first_on_ground, durations)
+    clean = count_touchdowns(forces, debounce=2)
+    # One-step glitches at least two steps apart, never at the first sample, never next to a phase change.
+    boundaries = {sum(durations[:i]) for i in range(len(durations) + 1)}
+    glitches = data.draw(st.sets(st.integers(1, len(forces) - 1), max_size=5))
+    for i in sorted(glitches):
+        if all(abs(i - b) > 1 for b in boundaries) and all(abs(i - j) > 2 for j in glitches if j != i):
+            forces[i] = 0.0 if forces[i] > 0.5 else 2.0
+    assert count_touchdowns(forces, debounce=2) == clean
+
+
+@given(st.lists(st.floats(0, 5, allow_nan=False), max_size=60))
+def test_debounce_one_counts_every_raw_touchdown(forces):
+    raw = [f > 0.5 for f in forces]
+    assert count_touchdowns(forces, 0.5, 1) == sum(1 for a, b in zip(raw[:-1], raw[1:], strict=True) if not a and b)
+
+
+def test_walk_touchdowns_needs_the_biped_columns():
+    rows = [{"contact_right": "2", "contact_left": "0"}, {"contact_right": "2", "contact_left": "0"},
+            {"contact_right": "2", "contact_left": "2"}, {"contact_right": "2", "contact_left": "2"}]
+    assert walk_touchdowns(rows).left == 1 and walk_touchdowns(rows).total == 1
+    with pytest.raises(ValueError, match="contact_right"):
+        walk_touchdowns([{"t": "0.025"}])
+
+
+# ---------------------------------------------------------------------------------------- convergence criterion
+
+
+def test_convergence_by_hand():
+    # Returns 2, 4, ..., 100, then 100 to episode 100. W = round(0.05 * 100) = 5, smoothed S_k = 2 (k - 2) up to
+    # k = 50; final 100; band 0.05 * max(100, 100 - 6) = 5; S_49 = 94 is out, S_50 = 96 and all later are in.
+    episodes = list(range(1, 101))
+    conv = convergence_episode(episodes, [2.0 * min(e, 50) for e in episodes])
+    assert (conv.window, conv.final, conv.tolerance, conv.episode) == (5, 100.0, 5.0, 50)
+    assert conv.tail == 51 and conv.required_tail == 10
+
+
+def test_still_rising_is_not_converged():
+    # S_k = k - 2, final 98, band 4.9: only S_96..S_100 are in, 5 points < 10 % of 100 episodes.
+    episodes = list(range(1, 101))
+    conv = convergence_episode(episodes, [float(e) for e in episodes])
+    assert conv.episode is None and conv.tail == 5
+
+
+def test_negative_returns_and_flat_curves():
+    # A curve rising from -100 to -10 and staying: band 0.05 * max(10, 90) = 4.5 (range, not |final|).
+    episodes = list(range(1, 41))
+    returns = [-100.0] * 10 + [-10.0] * 30
+    conv = convergence_episode(episodes, returns, window=1)
+    assert conv.tolerance == pytest.approx(4.5) and conv.episode == 11
+    assert convergence_episode([1, 2, 3], [25.0, 25.0, 25.0], window=1).episode == 1
+    assert convergence_episode([7], [-3.0]).episode == 7
+
+
+@given(st.integers(1, 60), st.integers(1, 60))
+def test_step_curve_converges_at_the_step(before, after):
+    episodes = list(range(1, before + after + 1))
+    conv = convergence_episode(episodes, [0.0] * before + [100.0] * after, window=1)
+    expected = before + 1 if after >= math.ceil(0.1 * (before + after)) else None
+    assert conv.episode == expected
+
+
+@given(st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=1, max_size=80),
+       st.floats(0.01, 100.0), st.booleans())
+def test_convergence_ignores_scale_and_sign(returns, scale, negate):
+    episodes = list(range(1, len(returns) + 1))
+    transformed = [(-scale if negate else scale) * r for r in returns]
+    reference = convergence_episode(episodes, returns)
+    conv = convergence_episode(episodes, transformed)
+    if reference.tolerance > 1e-6:  # far from rounding at the band's edge
+        edges = [abs(abs(s - reference.final) - reference.tolerance) for s in
+                 report.moving_mean(returns, reference.window)]
+        if min(edges) > 1e-6 * max(1.0, reference.tolerance):
+            assert conv.episode == reference.episode
+
+
+# ------------------------------------------------------------------------------------------ synthetic multirun
+
+
+def _write_csv(path, rows):
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _walk(right, left):
+    """walk.csv rows: 0.025 s steps, torques 0..5 set to their joint index, y/z/vx simple ramps."""
+    return [{"t": 0.025 * (i + 1), **{f"torque_{j}": float(j) for j in range(6)}, "x": 0.01 * i, "y": 0.001 * i,
+             "z": 0.18, "vx": 0.4, "contact_right": r, "contact_left": lf}
+            for i, (r, lf) in enumerate(zip(right, left, strict=True))]
+
+
+def make_run(sweep, name, *, algo, seed, distance=None, fall_rate=0.0, effort=10.0, returns=None, walk=None,
+             env="biped", results_text=None, iterations=None, imitation=None, video=None):
+    run = sweep / name
+    (run / ".hydra").mkdir(parents=True)
+    (run / ".hydra" / "config.yaml").write_text(f"algo:\n  name: {algo}\nenv:\n  name: {env}\nseed: {seed}\n")
+    if results_text is not None:
+        (run / "results.json").write_text(results_text)
+    elif distance is not None:
+        (run / "results.json").write_text(json.dumps({
+            "algo": algo, "env": env, "seed": seed, "episodes": len(returns), "env_steps": 400 * len(returns),
+            "eval_distance_m_mean": distance, "eval_distance_m_std": 0.1, "eval_return_mean": 100.0,
+            "eval_fall_rate": fall_rate, "eval_effort_mean": effort}))
+    if returns is not None:
+        _write_csv(run / "curve.csv", [{"episode": e, "env_steps": 400 * e, "source": "policy", "return": r,
+                                        "distance_m": 0.0, "steps": 400, "effort": 0.0, "fell": False}
+                                       for e, r in enumerate(returns, start=1)])
+    if walk is not None:
+        _write_csv(run / "walk.csv", walk)
+    if iterations is not None:
+        _write_csv(run / "iterations.csv", iterations)
+    if imitation is not None:
+        _write_csv(run / "imitation.csv", imitation)
+    if video is not None:
+        (run / video).write_bytes(b"GIF89a fake video")
+    return run
+
+
+G, A = 2.5, 0.0  # a foot's contact force on the ground and in the air (N)
+
+
+@pytest.fixture
+def sweep(tmp_path):
+    """multirun/DATE/TIME/ with two WNEPO seeds, one PPO seed that falls and never converges, one zero run,
+    a GPS-PPO run whose results.json is corrupt and an iLQG run without results.json."""
+    sweep = tmp_path / "multirun" / "2026-01-01" / "12-00-00"
+    # Seed 0: right foot 3 touchdowns (one 1-step bounce ignored), left 2 -> 5 in all. Seed 1: 4 + 3 = 7.
+    right0 = [G] * 4 + [A] * 3 + [G] * 4 + [A] * 3 + [G] * 3 + [A] + [G] * 2 + [A] * 2 + [G] * 4
+    left0 = [A] * 2 + [G] * 6 + [A] * 4 + [G] * 14  # starts in the air: the first landing counts
+    right1 = ([G] * 3 + [A] * 2) * 4 + [G] * 6
+    left1 = ([A] * 3 + [G] * 3) * 3 + [G] * 8
+    iterations = [{"iteration": k, "episodes": 5 * k, "env_steps": 2000 * k, "controller_return": 10.0 * k,
+                   "controller_distance_m": 0.1 * k, "policy_return": "", "policy_distance_m": "", "eta": 1.0,
+                   "kl": ""} for k in range(1, 6)]
+    imitation = [{"iteration": k, "epoch": e, "rmse": 1.0 / (e + k)} for k in (1, 2) for e in range(1, 11)]
+    make_run(sweep, "wnepo_biped_s0", algo="wnepo", seed=0, distance=4.0, effort=10.0,
+             returns=[2.0 * min(e, 50) for e in range(1, 101)], walk=_walk(right0, left0), iterations=iterations,
+             imitation=imitation)
+    # Convergence by hand: final 58, band 0.05 * max(58, 58 - 6) = 2.9; S_29 = 54 is out, S_30 = 55.6 is in.
+    make_run(sweep, "wnepo_biped_s1", algo="wnepo", seed=1, distance=5.0, effort=12.0,
+             returns=[2.0 * min(e, 29) for e in range(1, 101)], walk=_walk(right1, left1), iterations=iterations,
+             imitation=imitation, video="walk.gif")
+    make_run(sweep, "ppo_biped_s0", algo="ppo", seed=0, distance=2.0, fall_rate=0.8, effort=30.0,
+             returns=[float(e) for e in range(1, 101)], walk=_walk([G] * 10, [G] * 10))
+    make_run(sweep, "zero_biped_s0", algo="zero", seed=0, distance=0.0, effort=0.0, returns=[25.0] * 20,
+             walk=_walk([G] * 10, [G] * 10))
+    make_run(sweep, "gps_ppo_biped_s0", algo="gps_ppo", seed=0, results_text='{"algo": "gps_ppo", "env": ',
+             returns=[1.0] * 10)
+    make_run(sweep, "ilqg_biped_s0", algo="ilqg", seed=0, returns=[1.0] * 10)
+    (sweep / "multirun.yaml").write_text("hydra: {}\n")
+    return sweep
+
+
+def read_table(path):
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_report_on_a_synthetic_sweep(sweep, capsys):
+    root = sweep.parents[1]  # multirun/: the runs sit two levels down, as a Hydra sweep nests them
+    assert main([str(root)]) == 0
+    out = root / "report"
+    err = capsys.readouterr().err
+    assert "2026-01-01/12-00-00/gps_ppo_biped_s0/results.json is not valid JSON" in err
+    assert "2026-01-01/12-00-00/ilqg_biped_s0/results.json is missing" in err
+
+    rows = read_table(out / "table3.csv")
+    measured = {r["method"]: r for r in rows if r["source"] == "measured"}
+    paper = {r["method"]: r for r in rows if r["source"] == "paper"}
+    assert list(measured) == ["ppo", "wnepo", "zero"]
+    assert [r["method"] for r in rows] == ["ilqg", "gps", "we_gps", "ppo", "ppo", "we_ppo", "wnepo", "wnepo",
+                                           "gps_ppo", "zero"]
+    wnepo = measured["wnepo"]
+    assert wnepo["seeds"] == "2"
+    assert float(wnepo["distance_m_mean"]) == pytest.approx(4.5)
+    assert float(wnepo["distance_m_std"]) == pytest.approx(math.sqrt(0.5))
+    assert float(wnepo["steps_mean"]) == pytest.approx(6.0) and float(wnepo["steps_std"]) == pytest.approx(
+        math.sqrt(2.0))
+    assert float(wnepo["convergence_episodes_mean"]) == pytest.approx(40.0)
+    assert float(wnepo["convergence_episodes_std"]) == pytest.approx(math.sqrt(200.0))
+    assert wnepo["convergence"] == "40 ± 14" and wnepo["steps"] == "6.0 ± 1.4"
+    assert float(wnepo["effort_mean"]) == pytest.approx(11.0)
+    ppo = measured["ppo"]
+    assert ppo["steps"] == "Failure" and ppo["convergence"] == "Not converged"
+    assert float(ppo["distance_m_mean"]) == 2.0 and ppo["distance_m_std"] == ""
+    assert measured["zero"]["convergence"] == "1"  # flat: W = 1, in the band from the first episode
+    assert paper["wnepo"]["distance_m_mean"] == "4.95" and paper["wnepo"]["convergence"] == "1900"
+    assert paper["gps_ppo"]["steps"] == "Failure" and paper["gps_ppo"]["convergence"] == "Not converged"
+
+    md = (out / "table3.md").read_text()
+    assert "| WNEPO | measured | 2 | 4.50 ± 0.71 | 6.0 ± 1.4 | 40 ± 14 | 0.00 ± 0.00 | 11.0 ± 1.4 |" in md
+    assert "| WNEPO | paper |  | 4.95 | 71.4 | 1900 |  |  |" in md
+    assert "| PPO | measured | 1 | 2.00 | Failure | Not converged | 0.80 | 30.0 |" in md
+    assert "gps_ppo_biped_s0/results.json is not valid JSON" in md
+    assert "ilqg_biped_s0/results.json is missing" in md
+
+    for name in FIGURES:
+        assert (out / name).stat().st_size > 5_000, name
+    assert (out / "walk.gif").read_bytes() == b"GIF89a fake video"  # from the best run, wnepo seed 1
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["best_run"]["run"] == "2026-01-01/12-00-00/wnepo_biped_s1"
+    assert all(status.startswith("written") for status in summary["figures"].values())
+    by_run = {r["run"].rsplit("/", 1)[-1]: r for r in summary["runs"]}
+    assert by_run["wnepo_biped_s0"]["touchdowns_right"] == 3 and by_run["wnepo_biped_s0"]["touchdowns_left"] == 2
+    assert by_run["wnepo_biped_s1"]["convergence"]["tolerance"] == pytest.approx(2.9)
+    assert {r["status"] for r in summary["left_out"]} == {"corrupt_results", "missing_results"}
+
+    statuses = {r["run"].rsplit("/", 1)[-1]: r["status"] for r in read_table(out / "runs.csv")}
+    assert statuses == {"wnepo_biped_s0": "ok", "wnepo_biped_s1": "ok", "ppo_biped_s0": "ok",
+                        "zero_biped_s0": "ok", "gps_ppo_biped_s0": "corrupt_results",
+                        "ilqg_biped_s0": "missing_results"}
+
+    # A second report over the same folder does not mistake the first for a run.
+    assert main([str(root), "--out", str(root / "report")]) == 0
+
+
+def test_report_without_controller_files_still_draws_every_figure(tmp_path):
+    sweep = tmp_path / "sweep"
+    make_run(sweep, "random_biped_s0", algo="random", seed=0, distance=0.1, returns=[1.0, 2.0, 3.0])
+    assert main([str(sweep), "--out", str(tmp_path / "out")]) == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["figures"]["fig4.png"].startswith("no data: no run wrote iterations.csv")
+    assert summary["best_run"] is None  # no walk.csv
+    assert all((tmp_path / "out" / name).is_file() for name in FIGURES)
+    assert "walk.csv is missing" in (tmp_path / "out" / "table3.md").read_text()
+
+
+def test_missing_curve_is_listed(tmp_path, capsys):
+    sweep = tmp_path / "sweep"
+    make_run(sweep, "zero_biped_s0", algo="zero", seed=0, distance=0.0, returns=[1.0])
+    make_run(sweep, "zero_biped_s1", algo="zero", seed=1, distance=0.0, returns=[1.0])
+    (sweep / "zero_biped_s1" / "curve.csv").unlink()
+    assert main([str(sweep)]) == 0
+    assert "zero_biped_s1/curve.csv is missing" in capsys.readouterr().err
+    assert read_table(sweep / "report" / "table3.csv")[-1]["seeds"] == "1"
+
+
+def test_empty_directory_exits_2_and_writes_nothing(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    assert main([str(tmp_path / "empty")]) == 2
+    assert "no runs under" in capsys.readouterr().err
+    assert list((tmp_path / "empty").iterdir()) == []
+    assert main([str(tmp_path / "absent")]) == 2
+
+
+def test_only_broken_runs_exit_2(tmp_path, capsys):
+    make_run(tmp_path / "sweep", "ppo_biped_s0", algo="ppo", seed=0, results_text="not json", returns=[1.0])
+    assert main([str(tmp_path / "sweep")]) == 2
+    err = capsys.readouterr().err
+    assert "ppo_biped_s0/results.json is not valid JSON" in err and "none of the 1 runs" in err
+    assert not (tmp_path / "sweep" / "report").exists()
+
+
+def test_runs_of_several_environments_get_one_report_each(tmp_path, capsys):
+    sweep = tmp_path / "sweep"
+    make_run(sweep, "zero_biped_s0", algo="zero", seed=0, distance=0.0, returns=[1.0, 1.0])
+    make_run(sweep, "zero_walker-walk_s0", algo="zero", seed=0, distance=0.2, returns=[1.0, 1.0],
+             env="walker-walk")
+    assert main([str(sweep)]) == 0
+    assert "runs of 2 environments (biped: 1 runs, walker-walk: 1 runs)" in capsys.readouterr().err
+    assert (sweep / "report" / "biped" / "table3.md").is_file()
+    assert (sweep / "report" / "walker-walk" / "table3.md").is_file()
+    assert main([str(sweep), "--env", "walker-walk", "--out", str(tmp_path / "walker")]) == 0
+    assert read_table(tmp_path / "walker" / "table3.csv")[-1]["distance_m_mean"] == "0.2"
+    assert main([str(sweep), "--env", "cheetah"]) == 2
