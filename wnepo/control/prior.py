@@ -1,0 +1,148 @@
+"""The GMM dynamics prior pooled over recent trajectories (reference §1.4-1.5).
+
+A Gaussian mixture over the tuples y = [x_t; u_t; x_{t+1}] of the last ``max_samples`` trajectories of
+one condition, pooled over time, gives each step a normal-inverse-Wishart prior: the mixture's
+moments under the components that explain that step's samples. The prior is worth ``strength``
+pseudo-samples in mean and covariance (m = n0 = strength). cbfinn/gps sets n0 = (P − 2 − D) / P, which
+tends to 1 for many points and turns negative for few (reference §1.4); a constant avoids that. This is
+what lets :func:`~wnepo.control.fit_dynamics` work with ~5 samples where plain regression is singular.
+
+Example:
+    >>> import torch
+    >>> from wnepo.control import DynamicsPriorGMM, fit_dynamics
+    >>> g = torch.Generator().manual_seed(0)
+    >>> X = torch.randn(20, 10, 2, generator=g, dtype=torch.float64)
+    >>> U = torch.randn(20, 10, 1, generator=g, dtype=torch.float64)
+    >>> prior = DynamicsPriorGMM(max_clusters=4).update(X, U)
+    >>> dyn = fit_dynamics(X[:5], U[:5], prior=prior)
+    >>> dyn.Fm.shape
+    torch.Size([10, 2, 3])
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import torch
+
+from ._checks import as_f64, check_finite
+from .dynamics import NormalInverseWishart
+from .gmm import GaussianMixture
+
+__all__ = ["DynamicsPriorGMM"]
+
+
+@dataclass(frozen=True, eq=False)
+class DynamicsPriorGMM:
+    """GMM prior on the dynamics of one condition; immutable, :meth:`update` returns a new prior.
+
+    Defaults are cbfinn/gps's (``dynamics/config.py``). The number of components is
+    ``max(2, min(max_clusters, P // min_samples_per_cluster))`` for P pooled points; EM is seeded
+    (``seed``) and warm-started from the previous mixture when that number is unchanged, so a
+    sequence of updates is deterministic.
+
+    Attributes:
+        max_clusters: cap on the number of components.
+        min_samples_per_cluster: points per component used to choose their number.
+        max_samples: number of most recent trajectories kept (exactly this many, not one fewer).
+        strength: pseudo-counts m = n0 of the prior per step.
+        seed: seed of the EM initialisation.
+        max_iterations: EM iteration cap.
+        points: the kept trajectories' valid transitions, one ``(n_i, 2dX+dU)`` tensor each.
+        initial_states: ``(n, dX)`` their initial states.
+        gmm: the fitted mixture, ``None`` before the first :meth:`update`.
+    """
+
+    max_clusters: int = 50
+    min_samples_per_cluster: int = 20
+    max_samples: int = 20
+    strength: float = 1.0
+    seed: int = 0
+    max_iterations: int = 100
+    points: tuple[torch.Tensor, ...] = ()
+    initial_states: torch.Tensor | None = None
+    gmm: GaussianMixture | None = None
+
+    def __post_init__(self):
+        if self.max_clusters < 1 or self.min_samples_per_cluster < 1 or self.max_samples < 1:
+            raise ValueError(
+                "max_clusters, min_samples_per_cluster and max_samples must be >= 1, got "
+                f"{self.max_clusters}, {self.min_samples_per_cluster}, {self.max_samples}"
+            )
+        if not self.strength > 0:
+            raise ValueError(f"strength must be > 0, got {self.strength}")
+
+    def update(self, X: torch.Tensor, U: torch.Tensor, mask: torch.Tensor | None = None) -> DynamicsPriorGMM:
+        """Adds trajectories, keeps the last ``max_samples`` and refits the mixture.
+
+        Args:
+            X: ``(N, T, dX)`` states.
+            U: ``(N, T, dU)`` actions.
+            mask: optional ``(N, T)`` bool validity (a transition t is kept when t and t+1 are valid).
+
+        Returns:
+            A new :class:`DynamicsPriorGMM`.
+        """
+        X, U = as_f64("X", X), as_f64("U", U)
+        if X.ndim != 3 or U.ndim != 3 or X.shape[:2] != U.shape[:2]:
+            raise ValueError(f"X must be (N, T, dX) and U (N, T, dU), got {tuple(X.shape)} and {tuple(U.shape)}")
+        check_finite("X", X)
+        check_finite("U", U)
+        N, T, _ = X.shape
+        valid = torch.ones(N, T, dtype=torch.bool) if mask is None else torch.as_tensor(mask, dtype=torch.bool)
+        if valid.shape != (N, T):
+            raise ValueError(f"mask must have shape (N, T) = {(N, T)}, got {tuple(valid.shape)}")
+        y = torch.cat([X[:, :-1], U[:, :-1], X[:, 1:]], dim=-1)
+        keep = valid[:, :-1] & valid[:, 1:]
+        new_points = tuple(y[i][keep[i]] for i in range(N))
+        if self.points and new_points[0].shape[-1] != self.points[0].shape[-1]:
+            raise ValueError(
+                f"trajectories have D = 2dX+dU = {new_points[0].shape[-1]}, the prior holds {self.points[0].shape[-1]}"
+            )
+        points = (self.points + new_points)[-self.max_samples :]
+        x0 = X[:, 0] if self.initial_states is None else torch.cat([self.initial_states, X[:, 0]])
+        x0 = x0[-self.max_samples :]
+        data = torch.cat(points)
+        K = int(max(2, min(self.max_clusters, data.shape[0] // self.min_samples_per_cluster)))
+        gmm = GaussianMixture.fit(data, K, seed=self.seed, init=self.gmm, max_iterations=self.max_iterations)
+        return dataclasses.replace(self, points=points, initial_states=x0, gmm=gmm)
+
+    def eval(self, X: torch.Tensor, U: torch.Tensor, mask: torch.Tensor | None = None) -> NormalInverseWishart:
+        """The per-step prior for a fit on ``X (N, T, dX)``, ``U (N, T, dU)``.
+
+        At step t the responsibilities of the N points ``[x_t; u_t; x_{t+1}]`` are averaged into
+        component weights w_k, and the prior is the moment-matched mixture
+        ``mu0 = Σ w_k μ_k``, ``Phi = m Σ w_k (Σ_k + (μ_k − mu0)(μ_k − mu0)ᵀ)``, ``m = n0 = strength``.
+
+        Returns:
+            :class:`NormalInverseWishart` with ``mu0 (T-1, D)``, ``Phi (T-1, D, D)``.
+        """
+        if self.gmm is None:
+            raise ValueError("DynamicsPriorGMM.eval called before update(): the prior holds no data")
+        X, U = as_f64("X", X), as_f64("U", U)
+        N, T, _ = X.shape
+        y = torch.cat([X[:, :-1], U[:, :-1], X[:, 1:]], dim=-1)  # (N, T-1, D)
+        if y.shape[-1] != self.gmm.means.shape[-1]:
+            raise ValueError(
+                f"samples have D = 2dX+dU = {y.shape[-1]}, the prior was fitted on D = {self.gmm.means.shape[-1]}"
+            )
+        w = torch.ones(N, T - 1, dtype=torch.float64)
+        if mask is not None:
+            m = torch.as_tensor(mask, dtype=torch.float64)
+            w = m[:, :-1] * m[:, 1:]
+        resp = self.gmm.responsibilities(y.reshape(-1, y.shape[-1])).reshape(N, T - 1, -1)
+        # steps with no valid sample fall back on the mixture's own weights
+        avg = (w.unsqueeze(-1) * resp).sum(0) + 1e-12 * self.gmm.weights
+        mu0, phi = self.gmm.moments(avg)
+        s = torch.full((T - 1,), float(self.strength), dtype=torch.float64)
+        return NormalInverseWishart(mu0, phi * s[:, None, None], s, s)
+
+    def initial_state(self) -> NormalInverseWishart | None:
+        """Prior ``(dX,)`` on the initial state: kept trajectories' mean and diagonal variance."""
+        if self.initial_states is None:
+            return None
+        x0 = self.initial_states
+        var = x0.var(0, unbiased=False).clamp(min=1e-6)
+        s = float(self.strength)
+        return NormalInverseWishart(x0.mean(0), torch.diag(var) * s, s, s)
