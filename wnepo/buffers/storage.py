@@ -1,0 +1,284 @@
+"""Preallocated 1-D tensor storages that know which rows hold which trajectory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage
+
+from .layout import TrajectoryLayout
+
+DEFAULT_MAX_TRAJECTORY_LENGTH = 1000
+_LAYOUT_FILE = "trajectory_layout.pt"
+
+
+def storage_bounds(
+    max_trajectories: int, max_transitions: int | None, max_trajectory_length: int | None
+) -> tuple[int, int]:
+    """Returns ``(num_slots, longest_storable_trajectory)`` for the given limits.
+
+    With ``max_transitions`` the storage has ``max_transitions`` rows (capped at
+    ``max_trajectories * max_trajectory_length`` when that is given too); without it, it has
+    ``max_trajectories * max_trajectory_length`` rows, ``max_trajectory_length`` defaulting to
+    :data:`DEFAULT_MAX_TRAJECTORY_LENGTH` (1000 steps: a dm_control episode, and 2.5 biped episodes).
+    """
+    for name, value in (
+        ("capacity", max_trajectories),
+        ("max_transitions", max_transitions),
+        ("max_trajectory_length", max_trajectory_length),
+    ):
+        if value is not None and (isinstance(value, bool) or int(value) != value or value <= 0):
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if max_transitions is None:
+        longest = int(max_trajectory_length or DEFAULT_MAX_TRAJECTORY_LENGTH)
+        return int(max_trajectories) * longest, longest
+    num_slots = int(max_transitions)
+    if max_trajectory_length is not None:
+        num_slots = min(num_slots, int(max_trajectories) * int(max_trajectory_length))
+        return num_slots, min(int(max_trajectory_length), num_slots)
+    return num_slots, num_slots
+
+
+def _on(source: torch.Tensor, destination: torch.Tensor) -> torch.Tensor:
+    if source.device != destination.device or source.dtype != destination.dtype:
+        return source.to(device=destination.device, dtype=destination.dtype)
+    return source
+
+
+def _copy_jobs(runs: list[tuple[int, int, slice]], pieces: list) -> list[tuple[int, slice | torch.Tensor, slice]]:
+    """Splits a write into ``(piece, source rows, storage rows)`` copies, each inside one slot run.
+
+    ``runs`` are ``(first written row, count, storage rows)``.
+    """
+    jobs = []
+    run_index, position = 0, 0
+    for piece, (_, rows, count) in enumerate(pieces):
+        if isinstance(rows, slice) and rows.start is None:
+            rows = slice(0, count)
+        taken = 0
+        while taken < count:
+            run_start, run_count, run_slots = runs[run_index]
+            offset = position - run_start
+            size = min(count - taken, run_count - offset)
+            if isinstance(rows, slice):
+                source = slice(rows.start + taken, rows.start + taken + size)
+            else:
+                source = rows[taken : taken + size]
+            jobs.append((piece, source, slice(run_slots.start + offset, run_slots.start + offset + size)))
+            taken += size
+            position += size
+            if position == run_start + run_count:
+                run_index += 1
+    return jobs
+
+
+class _TrajectoryStorageMixin:
+    """Slot-addressed behaviour shared by the in-memory and memory-mapped trajectory storages.
+
+    Rows are addressed directly (``get`` never truncates to ``len``), ``len(storage)`` is the number
+    of stored transitions, and the :class:`~wnepo.buffers.layout.TrajectoryLayout` travels with the
+    data through ``state_dict`` and ``dumps``. Rows are written by
+    :class:`~wnepo.buffers.TrajectoryScoreWriter` only.
+    """
+
+    layout: TrajectoryLayout
+    max_trajectory_length: int
+
+    def _setup_layout(self, max_trajectories, max_transitions, max_trajectory_length) -> int:
+        num_slots, longest = storage_bounds(max_trajectories, max_transitions, max_trajectory_length)
+        self.layout = TrajectoryLayout(max_trajectories, num_slots)
+        self.max_trajectory_length = longest
+        self.max_transitions = max_transitions
+        return num_slots
+
+    def write_rows(self, slots: torch.Tensor, runs: list[tuple[int, int]], pieces: list, extra: dict) -> None:
+        """Writes rows into storage rows ``slots`` without building an intermediate TensorDict.
+
+        Each entry is copied with one slice copy per (piece, run of consecutive storage rows) pair.
+
+        Args:
+            slots: int64 ``[M]`` storage rows.
+            runs: the same rows as ``(start, length)`` runs of consecutive rows.
+            pieces: ``(tensordict, rows, count)`` triples (``rows`` a slice or an index tensor) whose
+                selected rows, laid end to end, are the ``M`` rows to write.
+            extra: entries not taken from the pieces (e.g. ``("traj", "score")``), each ``[M, ...]``.
+
+        The first write, or one whose entries differ from the stored ones, goes through TorchRL's
+        ``set`` (which creates the storage, or raises on a mismatch).
+        """
+        leaves = self._leaves() if self.initialized else None
+        columns = [(dict(data.items(include_nested=True, leaves_only=True)), rows) for data, rows, _ in pieces]
+        keys = set(extra)
+        for entries, _ in columns:
+            keys.update(entries)
+        if leaves is None or keys != leaves.keys():
+            parts = [data[rows] for data, rows, _ in pieces]
+            merged = parts[0].clone() if len(parts) == 1 else torch.cat(parts)
+            for key, value in extra.items():
+                merged.set(key, value)
+            self.set(slots, merged, set_cursor=False)
+            self._leaf_cache = None
+            return
+        position, located = 0, []
+        for start, count in runs:
+            located.append((position, count, slice(start, start + count)))
+            position += count
+        jobs = _copy_jobs(located, pieces)
+        # A slice copy costs a few microseconds of overhead; index_copy_ about 10 ns more per row.
+        if len(jobs) > len(pieces) + 2 + slots.numel() // 500:
+            self._scatter_rows(slots, leaves, columns, pieces, extra)
+            return
+        extra_jobs = [(slice(first, first + count), target) for first, count, target in located]
+        for key, destination in leaves.items():
+            if key in extra:
+                copies = [(extra[key], rows, target) for rows, target in extra_jobs]
+            else:
+                copies = [(columns[piece][0][key], rows, target) for piece, rows, target in jobs]
+            for column, rows, target in copies:
+                destination[target] = _on(column[rows], destination)
+        self._bump_mutation_revision()
+
+    def _scatter_rows(self, slots, leaves, columns, pieces, extra) -> None:
+        # Rows scattered over many runs: one index_copy_ per entry and piece beats many small copies.
+        slots = slots.to(self.device) if str(self.device) != "cpu" else slots
+        piece_slots, position = [], 0
+        for _, _, count in pieces:
+            piece_slots.append(slots[position : position + count])
+            position += count
+        for key, destination in leaves.items():
+            if key in extra:
+                destination.index_copy_(0, slots, _on(extra[key], destination))
+                continue
+            for (entries, rows), targets in zip(columns, piece_slots, strict=True):
+                destination.index_copy_(0, targets, _on(entries[key][rows], destination))
+        self._bump_mutation_revision()
+
+    def _leaves(self) -> dict:
+        cache = getattr(self, "_leaf_cache", None)
+        if cache is None or cache[0] is not self._storage:
+            leaves = dict(self._storage.items(include_nested=True, leaves_only=True))
+            self._leaf_cache = cache = (self._storage, leaves)
+        return cache[1]
+
+    def get(self, index):
+        if not self.initialized:
+            raise RuntimeError("Cannot get elements out of an empty trajectory storage.")
+        return self._storage[index]
+
+    def __len__(self) -> int:
+        return self.layout.num_transitions
+
+    def sync_length(self) -> None:
+        """Makes TorchRL's row counter (saved by its checkpointer) equal the stored transitions."""
+        self._len = self.layout.num_transitions
+
+    def _rand_given_ndim(self, batch_size: int) -> torch.Tensor:
+        # Lets TorchRL's RandomSampler draw uniformly over stored transitions, not over raw rows.
+        ranks = torch.randint(0, len(self), (batch_size,), generator=self._rng)
+        return self.layout.transition_slots(ranks)
+
+    def trajectories(self) -> list[TensorDictBase]:
+        """The stored trajectories, oldest first, each a ``[T]`` TensorDict (copies)."""
+        layout = self.layout
+        live = layout.live_handles()
+        live = live[torch.argsort(layout.traj_ids[live])]
+        return [self._storage[layout.slots(int(handle))] for handle in live]
+
+    def state_dict(self) -> dict:
+        state = super().state_dict()
+        state["layout"] = self.layout.state_dict()
+        return state
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        super().load_state_dict({key: value for key, value in state_dict.items() if key != "layout"})
+        self.layout.load_state_dict(state_dict["layout"])
+        self.sync_length()
+
+    def dumps(self, path) -> None:
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        if self.initialized:
+            super().dumps(path)
+        else:
+            self.checkpointer._write_metadata(path, {}, is_pytree=False, length=0)
+        torch.save(self.layout.state_dict(), path / _LAYOUT_FILE)
+
+    def loads(self, path) -> None:
+        path = Path(path)
+        super().loads(path)
+        self.layout.load_state_dict(torch.load(path / _LAYOUT_FILE, weights_only=True))
+        self.sync_length()
+
+    def _empty(self) -> None:
+        super()._empty()
+        self.layout.clear()
+
+    def __repr__(self) -> str:
+        layout = self.layout
+        return (
+            f"{type(self).__name__}(trajectories={layout.num_trajectories}/{layout.max_trajectories}, "
+            f"transitions={layout.num_transitions}/{layout.num_slots})"
+        )
+
+
+class TrajectoryStorage(_TrajectoryStorageMixin, LazyTensorStorage):
+    """In-memory storage for whole trajectories, preallocated on the first write.
+
+    Holds at most ``max_trajectories`` trajectories in ``num_slots`` rows (see :func:`storage_bounds`):
+    ``max_transitions`` rows when given, else ``max_trajectories * max_trajectory_length``. The rows are
+    allocated with ``torch.empty`` on the first write, so untouched rows cost no physical memory.
+
+    Args:
+        max_trajectories: most trajectories stored at once (the buffer's ``capacity``).
+
+    Keyword Args:
+        max_transitions: most transitions stored at once, or ``None``.
+        max_trajectory_length: longest storable trajectory when ``max_transitions`` is ``None``
+            (default 1000); also a hard limit when given with ``max_transitions``.
+        device: device of the stored data (bookkeeping stays on the CPU).
+
+    Examples:
+        >>> storage = TrajectoryStorage(4, max_trajectory_length=400)
+        >>> storage.layout.num_slots, storage.max_trajectory_length
+        (1600, 400)
+    """
+
+    def __init__(
+        self,
+        max_trajectories: int,
+        *,
+        max_transitions: int | None = None,
+        max_trajectory_length: int | None = None,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        num_slots = self._setup_layout(max_trajectories, max_transitions, max_trajectory_length)
+        super().__init__(num_slots, device=device)
+
+
+class TrajectoryMemmapStorage(_TrajectoryStorageMixin, LazyMemmapStorage):
+    """Memory-mapped variant of :class:`TrajectoryStorage` (CPU only).
+
+    Args:
+        max_trajectories: most trajectories stored at once.
+
+    Keyword Args:
+        max_transitions: as in :class:`TrajectoryStorage`.
+        max_trajectory_length: as in :class:`TrajectoryStorage`.
+        scratch_dir: directory of the memory-mapped files (a temporary one when ``None``). Dumping the
+            buffer to ``path`` with ``scratch_dir == path / "storage"`` writes no copy.
+        existsok: allow reusing existing files in ``scratch_dir``.
+    """
+
+    def __init__(
+        self,
+        max_trajectories: int,
+        *,
+        max_transitions: int | None = None,
+        max_trajectory_length: int | None = None,
+        scratch_dir: str | Path | None = None,
+        existsok: bool = False,
+    ) -> None:
+        num_slots = self._setup_layout(max_trajectories, max_transitions, max_trajectory_length)
+        super().__init__(num_slots, scratch_dir=scratch_dir, existsok=existsok)
