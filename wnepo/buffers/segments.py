@@ -240,7 +240,8 @@ class FinishedTrajectories:
     def pieces(self, chosen: list[int] | None = None) -> list[Piece]:
         """The ``chosen`` trajectories (default: all), laid end to end, as ``(tensordict, rows, count)``.
 
-        Nothing is copied; adjacent batch rows are merged into one piece (a slice when consecutive).
+        Nothing is copied; adjacent batch rows are merged into one piece (a slice when consecutive; batch
+        slices separated by a gap stay separate pieces).
         Pieces whose tensordict is ``self.data`` come from the current batch, the others are prefixes.
         """
         chosen = range(len(self)) if chosen is None else chosen
@@ -254,7 +255,12 @@ class FinishedTrajectories:
                     pieces.append((self.data, _merge_rows(run), count))
                 run, count = [], 0
                 pieces.append((prefix, slice(None), prefix.shape[0]))
-            run.append(self.batch_rows[k])
+            rows = self.batch_rows[k]
+            if run and isinstance(rows, slice) and isinstance(run[-1], slice) and run[-1].stop != rows.start:
+                # A gap (a trajectory not chosen): two slice pieces copy faster than one gathered piece.
+                pieces.append((self.data, _merge_rows(run), count))
+                run, count = [], 0
+            run.append(rows)
             count += self.batch_counts[k]
         if run:
             pieces.append((self.data, _merge_rows(run), count))

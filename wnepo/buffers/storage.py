@@ -42,6 +42,8 @@ def storage_bounds(
 
 
 def _on(source: torch.Tensor, destination: torch.Tensor) -> torch.Tensor:
+    if source.dtype is destination.dtype and source.is_cpu and destination.is_cpu:
+        return source
     if source.device != destination.device or source.dtype != destination.dtype:
         return source.to(device=destination.device, dtype=destination.dtype)
     return source
@@ -72,6 +74,14 @@ def _copy_jobs(runs: list[tuple[int, int, slice]], pieces: list) -> list[tuple[i
             if position == run_start + run_count:
                 run_index += 1
     return jobs
+
+
+def _covers(rows, piece) -> bool:
+    """Whether the source rows ``rows`` of a copy job are all the rows of the piece's tensordict, in order."""
+    if not isinstance(rows, slice) or rows.step not in (None, 1):
+        return False
+    count = piece[0].shape[0]
+    return rows.start in (None, 0) and (rows.stop is None or rows.stop == count)
 
 
 class _TrajectoryStorageMixin:
@@ -130,14 +140,23 @@ class _TrajectoryStorageMixin:
         if len(jobs) > len(pieces) + 2 + slots.numel() // 500:
             self._scatter_rows(slots, leaves, columns, pieces, extra)
             return
-        extra_jobs = [(slice(first, first + count), target) for first, count, target in located]
+        # A source slice that covers its whole tensor is copied as it is (one indexing op less per copy).
+        jobs = [
+            (piece, None if _covers(rows, pieces[piece]) else rows, target) for piece, rows, target in jobs
+        ]
+        if len(located) == 1:
+            extra_jobs = [(None, located[0][2])]
+        else:
+            extra_jobs = [(slice(first, first + count), target) for first, count, target in located]
         for key, destination in leaves.items():
             if key in extra:
-                copies = [(extra[key], rows, target) for rows, target in extra_jobs]
-            else:
-                copies = [(columns[piece][0][key], rows, target) for piece, rows, target in jobs]
-            for column, rows, target in copies:
-                destination[target] = _on(column[rows], destination)
+                column = _on(extra[key], destination)
+                for rows, target in extra_jobs:
+                    destination[target] = column if rows is None else column[rows]
+                continue
+            sources = [_on(entries[key], destination) for entries, _ in columns]
+            for piece, rows, target in jobs:
+                destination[target] = sources[piece] if rows is None else sources[piece][rows]
         self._bump_mutation_revision()
 
     def _scatter_rows(self, slots, leaves, columns, pieces, extra) -> None:
@@ -151,8 +170,9 @@ class _TrajectoryStorageMixin:
             if key in extra:
                 destination.index_copy_(0, slots, _on(extra[key], destination))
                 continue
-            for (entries, rows), targets in zip(columns, piece_slots, strict=True):
-                destination.index_copy_(0, targets, _on(entries[key][rows], destination))
+            for (entries, rows), targets, piece in zip(columns, piece_slots, pieces, strict=True):
+                source = entries[key] if _covers(rows, piece) else entries[key][rows]
+                destination.index_copy_(0, targets, _on(source, destination))
         self._bump_mutation_revision()
 
     def _leaves(self) -> dict:
