@@ -143,3 +143,11 @@ def test_wheel_ships_the_config(tmp_path):
     for required in ("wnepo/conf/config.yaml", "wnepo/conf/env/biped.yaml", "wnepo/conf/algo/zero.yaml",
                      "wnepo/conf/experiment/smoke.yaml", "wnepo/train.py", "wnepo/envs/biped/__init__.py"):
         assert required in names, f"{required} missing from the wheel"
+
+
+def test_tensorboard_logger_writes_events(tmp_path):
+    pytest.importorskip("tensorboard", reason="the tensorboard extra is not installed (.ci/run installs it)")
+    cfg = compose_config("algo=zero", "logger=tensorboard", "budget.episodes=2", "eval.trials=1", "video=false",
+                         "env.options.time_limit=0.5")
+    run_training(cfg, tmp_path)
+    assert list((tmp_path / "logs").rglob("events.out.tfevents.*"))
