@@ -10,8 +10,13 @@ from __future__ import annotations
 
 from wnepo.algos.base import Algorithm, EnvFactory, RunContext
 from wnepo.algos.baselines import RandomAlgorithm, ZeroAlgorithm, ZeroPolicy
+from wnepo.algos.ilqg import ILQGAlgorithm
 
-ALGORITHMS: dict[str, type[Algorithm]] = {cls.name: cls for cls in (ZeroAlgorithm, RandomAlgorithm)}
+ALGORITHMS: dict[str, type[Algorithm]] = {cls.name: cls for cls in (
+    ZeroAlgorithm,
+    RandomAlgorithm,
+    ILQGAlgorithm,
+)}
 
 
 def algo_names() -> tuple[str, ...]:
