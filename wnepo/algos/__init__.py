@@ -11,10 +11,14 @@ from __future__ import annotations
 from wnepo.algos.base import Algorithm, EnvFactory, RunContext
 from wnepo.algos.baselines import RandomAlgorithm, ZeroAlgorithm, ZeroPolicy
 from wnepo.algos.ilqg import ILQGAlgorithm
+from wnepo.algos.ppo import PPOAlgorithm
+from wnepo.algos.ppo_weighted import WEPPOAlgorithm
 
 ALGORITHMS: dict[str, type[Algorithm]] = {cls.name: cls for cls in (
     ZeroAlgorithm,
     RandomAlgorithm,
+    PPOAlgorithm,
+    WEPPOAlgorithm,
     ILQGAlgorithm,
 )}
 

@@ -1,0 +1,11 @@
+# WE-PPO (§4.1.3): PPO whose mini-batches are contiguous sequences from the weighted replay buffer
+# (`buffer=weighted`, the default: 600 trajectories, α = (0.4, 0.5, 0.1); `buffer.max_transitions=600` for
+# the "600 transitions" reading; `buffer.slice_len` sets the sequence length). See wnepo/algos/ppo_weighted.py.
+defaults:
+  - ppo
+  - _self_
+
+name: we_ppo
+importance_weights: ratio   # ratio: π_θ/μ with μ the stored behaviour log-prob; truncated: decoupled clip + capped π_θ/μ
+max_importance_ratio: 1.0   # ρ̄ of the truncated weights (used with importance_weights=truncated)
+checkpoint_buffer: true     # save the replay buffer in checkpoints/final.pt (its whole preallocated storage)

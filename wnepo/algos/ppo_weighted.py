@@ -1,0 +1,197 @@
+"""``algo=we_ppo``: PPO whose mini-batches are sequences drawn from the weighted replay buffer (§3.1, §4.1.3).
+
+Same networks, optimisers, collection and ``ClipPPOLoss`` as :mod:`wnepo.algos.ppo`; what changes is where
+the mini-batches come from. Every collected step goes into the buffer of ``conf/buffer`` (by default the
+weighted buffer, :func:`wnepo.buffers.weighted_replay_buffer`: 600 whole trajectories ranked by
+W(τ) = 0.4·R + 0.5·var(r) + 0.1·T, Eq. 6; ``buffer.max_transitions=600`` gives the other reading of §4.1.2,
+600 transitions). After each iteration the update draws, from the buffer only, mini-batches of
+``algo.mini_batch_size`` transitions made of ``mini_batch_size / buffer.slice_len`` contiguous
+within-trajectory sequences (§4.1.2: "the order of the trajectory data in the experience pool was not
+scrambled in order to ensure that the complete sequence fragments could be taken for the estimation of the
+generalized advantage function").
+
+Choices, since the buffer's data are off-policy (older, high-scoring trajectories of earlier policies):
+
+* **Behaviour log-probability.** The actor writes ``"action_log_prob"`` with every collected step, and the
+  buffer stores it. The loss's ratio is ``π_θ(u|x) / μ(u|x)`` with μ that stored behaviour density, not
+  the density of the policy at the start of the update (which would make every old step look on-policy).
+* **Values and advantages.** For each sampled mini-batch, ``GAE`` is recomputed with the current critic on
+  the ``[slices, slice_len]`` view; the slice sampler marks each slice's last step truncated, so GAE
+  bootstraps with V(x) there and never crosses slices; falls stay terminal. Padded steps of trajectories
+  shorter than a slice (``("collector", "mask")`` False) are dropped before the loss. The advantages are
+  those of GAE as if the data were on-policy (no Retrace / V-trace correction of the targets).
+* **Truncated importance weights** (``algo.importance_weights=truncated``, off by default): the decoupled
+  objective of Hilton et al. (2021) as TorchRL's ``ClipPPOLoss(delay_actor=True, max_importance_ratio=ρ̄)``
+  implements it: clipping acts on ``π_θ / π_prox`` with π_prox the policy at the start of the iteration,
+  and the surrogate is weighted by the behaviour ratio ``π_θ / μ`` capped at ``algo.max_importance_ratio``
+  (ρ̄ = 1 by default, IMPALA's truncation level). Without it (``ratio``, the default), a step whose ratio
+  to its old behaviour already lies outside ``[1 - ε, 1 + ε]`` contributes no gradient in the clipped
+  direction, which limits how much stale data can move the policy.
+* **Amount of updating.** An iteration does ``epochs × ⌊iteration steps / mini_batch_size⌋`` gradient steps,
+  as many per collected step as PPO, and none until the buffer holds one mini-batch of transitions.
+* The observation normaliser is updated, as in PPO, with each iteration's fresh observations; old steps
+  are normalised with the current statistics, consistently for π_θ and V, while μ stays the stored value.
+"""
+
+from __future__ import annotations
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDictBase
+
+from wnepo.algos.base import RunContext
+from wnepo.algos.ppo import LOGGED_LOSS_KEYS, PPOAlgorithm, _is_int, _is_number, _require, validate_ppo_config
+from wnepo.buffers import MASK_KEY, fifo_replay_buffer, weighted_replay_buffer
+from wnepo.buffers.storage import DEFAULT_MAX_TRAJECTORY_LENGTH
+from wnepo.policies import LOG_PROB_KEY
+
+#: What the buffer stores of each step: the loss's inputs, and the collector's trajectory ids.
+STORED_KEYS = ("observation", "action", LOG_PROB_KEY, ("next", "observation"), ("next", "reward"),
+               ("next", "done"), ("next", "terminated"), ("next", "truncated"), ("collector", "traj_ids"))
+
+IMPORTANCE_WEIGHTS = ("ratio", "truncated")
+
+
+def buffer_capacity_transitions(buffer_cfg: DictConfig, max_trajectory_length: int | None = None) -> int:
+    """The most transitions the configured buffer can ever hold."""
+    if buffer_cfg.kind == "fifo":
+        return int(buffer_cfg.capacity_transitions)
+    longest = max_trajectory_length or DEFAULT_MAX_TRAJECTORY_LENGTH
+    by_trajectories = int(buffer_cfg.capacity) * int(longest)
+    if buffer_cfg.get("max_transitions") is not None:
+        return min(int(buffer_cfg.max_transitions), by_trajectories)
+    return by_trajectories
+
+
+def validate_we_ppo_config(cfg: DictConfig) -> None:
+    """PPO's checks plus the buffer's; one line per failure."""
+    validate_ppo_config(cfg)
+    algo, buffer = cfg.algo, cfg.buffer
+    _require(buffer.get("kind") in ("weighted", "fifo"),
+             f"buffer.kind={buffer.get('kind')!r} is unknown for we_ppo; valid: weighted, fifo")
+    samplers = ("slice", "score") if buffer.kind == "weighted" else ("slice",)
+    _require(buffer.get("sampler") in samplers,
+             f"buffer.sampler={buffer.get('sampler')!r} cannot give we_ppo contiguous sequences; valid: "
+             f"{', '.join(samplers)}")
+    slice_len = buffer.get("slice_len")
+    _require(_is_int(slice_len) and slice_len > 0, f"buffer.slice_len={slice_len!r} must be an integer > 0")
+    _require(algo.mini_batch_size % slice_len == 0,
+             f"algo.mini_batch_size={algo.mini_batch_size} must be a multiple of buffer.slice_len={slice_len}")
+    if buffer.kind == "weighted":
+        capacity = buffer.get("capacity")
+        _require(_is_int(capacity) and capacity > 0, f"buffer.capacity={capacity!r} must be an integer > 0")
+        most = buffer.get("max_transitions")
+        _require(most is None or (_is_int(most) and most > 0),
+                 f"buffer.max_transitions={most!r} must be an integer > 0 or null")
+    else:
+        most = buffer.get("capacity_transitions")
+        _require(_is_int(most) and most > 0, f"buffer.capacity_transitions={most!r} must be an integer > 0")
+    held = buffer_capacity_transitions(buffer)
+    _require(algo.mini_batch_size <= held,
+             f"algo.mini_batch_size={algo.mini_batch_size} is larger than the buffer can ever hold ({held} "
+             f"transitions with buffer.kind={buffer.kind})")
+    weights = algo.get("importance_weights")
+    _require(weights in IMPORTANCE_WEIGHTS,
+             f"algo.importance_weights={weights!r} is unknown; valid: {', '.join(IMPORTANCE_WEIGHTS)}")
+    ratio = algo.get("max_importance_ratio")
+    _require(_is_number(ratio) and ratio > 0, f"algo.max_importance_ratio={ratio!r} must be a number > 0")
+
+
+class WEPPOAlgorithm(PPOAlgorithm):
+    """PPO on sequences from the weighted replay buffer; see the module docstring.
+
+    Attributes:
+        buffer: the replay buffer (a ``TensorDictReplayBuffer`` from :mod:`wnepo.buffers`).
+        truncated: whether the truncated importance weights (decoupled clip) are on.
+    """
+
+    name = "we_ppo"
+
+    def __init__(self, cfg: DictConfig, run: RunContext):
+        super().__init__(cfg, run)
+        step_limit = self._episode_step_limit()
+        held = buffer_capacity_transitions(cfg.buffer, step_limit)
+        _require(int(cfg.algo.mini_batch_size) <= held,
+                 f"algo.mini_batch_size={cfg.algo.mini_batch_size} is larger than the buffer can ever hold ({held} "
+                 f"transitions of episodes of at most {step_limit} steps)")
+        self.buffer = self._make_buffer(step_limit)
+        self.truncated = cfg.algo.importance_weights == "truncated"
+        if self.truncated:
+            self.loss = self._make_loss(delay_actor=True, max_importance_ratio=float(cfg.algo.max_importance_ratio))
+            # The proximal policy is refreshed by refresh_proximal_policy, not by a TorchRL target updater:
+            # mark it handled so the loss does not warn at every call.
+            for key in getattr(self.loss, "_has_update_associated", {}):
+                self.loss._has_update_associated[key] = True
+
+    @classmethod
+    def validate_config(cls, cfg: DictConfig) -> None:
+        validate_we_ppo_config(cfg)
+
+    def _make_buffer(self, step_limit: int | None):
+        buffer, mini_batch = self.cfg.buffer, int(self.cfg.algo.mini_batch_size)
+        if buffer.kind == "fifo":
+            return fifo_replay_buffer(int(buffer.capacity_transitions), batch_size=mini_batch, sampler="slice",
+                                      slice_len=int(buffer.slice_len))
+        return weighted_replay_buffer(
+            int(buffer.capacity), alpha=tuple(buffer.alpha), gamma=float(buffer.gamma), batch_size=mini_batch,
+            sampler=buffer.sampler, slice_len=int(buffer.slice_len),
+            max_transitions=None if buffer.get("max_transitions") is None else int(buffer.max_transitions),
+            max_trajectory_length=step_limit, temperature=float(buffer.get("temperature", 1.0)))
+
+    def _episode_step_limit(self) -> int | None:
+        """The env's episode length limit in steps (400 on the biped), so the storage is no larger than needed."""
+        env = self.run.make_env()
+        try:
+            limit = float(getattr(env.base_env._env, "_step_limit", float("inf")))
+        except AttributeError:
+            return None
+        finally:
+            env.close()
+        return int(limit) if limit != float("inf") else None
+
+    def _observe(self, batch: TensorDictBase) -> None:
+        self.buffer.extend(batch.reshape(-1).select(*STORED_KEYS, strict=False))
+
+    def _train_iteration(self, data: TensorDictBase) -> None:
+        """``epochs × ⌊steps / mini-batch⌋`` gradient steps on buffer sequences, then the normaliser update."""
+        mini_batch = int(self.cfg.algo.mini_batch_size)
+        if len(self.buffer) < mini_batch:
+            return
+        self._anneal_learning_rates()
+        if self.truncated:
+            self.refresh_proximal_policy()
+        slice_len = int(self.cfg.buffer.slice_len)
+        steps = int(self.cfg.algo.epochs) * max(data.numel() // mini_batch, 1)
+        totals: dict[str, float] = {"policy_std": float(data.get("scale").mean())} if "scale" in data.keys() else {}
+        sums: dict[str, float] = {}
+        for _ in range(steps):
+            sample = self._prepare(self.buffer.sample(mini_batch), extra_keys=(MASK_KEY,))
+            sequences = sample.reshape(mini_batch // slice_len, slice_len)
+            self._estimate_advantage(sequences)
+            flat = sequences.reshape(-1)
+            out = self._step(flat[flat.get(MASK_KEY)])
+            for key in LOGGED_LOSS_KEYS:
+                if key in out.keys():
+                    sums[key] = sums.get(key, 0.0) + float(out[key].detach().mean())
+        self._after_update(data)
+        self._log({**totals, **{k: v / steps for k, v in sums.items()}})
+
+    def state_dict(self) -> dict:
+        """PPO's state plus the replay buffer's (``algo.checkpoint_buffer=false`` leaves the buffer out)."""
+        state = super().state_dict()
+        if bool(self.cfg.algo.get("checkpoint_buffer", True)):
+            state["buffer"] = self.buffer.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        if "buffer" in state:
+            self.buffer.load_state_dict(state["buffer"])
+        if self.truncated:
+            self.refresh_proximal_policy()
+
+    @torch.no_grad()
+    def refresh_proximal_policy(self) -> None:
+        """π_prox ← π_θ, buffers included: TorchRL's ``HardUpdate`` copies parameters only, which would leave
+        the proximal policy with the observation statistics of the start of training."""
+        self.loss.target_actor_network_params.data.update_(self.loss.actor_network_params.data)
