@@ -22,9 +22,9 @@ from .keys import (
     TRAJ_SCORE_KEY,
     TRUNCATED_KEY,
 )
-from .score import TrajectoryScore, score_trajectories
-from .segments import FinishedTrajectories, PendingTrajectories, cut_segments, require_flat_batch, update_pending
-from .writer import ScoreFn
+from .score import score_trajectories
+from .segments import FinishedTrajectories, cut_segments, require_flat_batch, update_pending
+from .writer import ScoreFn, track_trajectories
 
 
 class FifoTrajectoryWriter(TensorDictRoundRobinWriter):
@@ -55,13 +55,7 @@ class FifoTrajectoryWriter(TensorDictRoundRobinWriter):
         traj_key: NestedKey | None = COLLECTOR_TRAJ_KEY,
     ) -> None:
         super().__init__()
-        self.score = TrajectoryScore(reward_key=reward_key) if score is None else score
-        self.reward_key = reward_key
-        self.done_key = done_key
-        self.end_keys = (done_key,) if truncated_key is None else (done_key, truncated_key)
-        self.traj_key = traj_key
-        self.pending = PendingTrajectories()
-        self._next_trajectory_id = 0
+        track_trajectories(self, score, reward_key, done_key, truncated_key, traj_key)
 
     def add(self, data: TensorDictBase) -> int:
         return int(self.extend(data.unsqueeze(0))[0])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from abc import abstractmethod
+
 import torch
 from tensordict.utils import NestedKey
 from torchrl.data.replay_buffers.samplers import Sampler
@@ -79,8 +81,9 @@ class _TrajectoryDrawSampler(_StatelessSampler):
         self.terminated_key = terminated_key
         self.mask_key = mask_key
 
+    @abstractmethod
     def _draw_handles(self, layout: TrajectoryLayout, count: int) -> torch.Tensor:
-        raise NotImplementedError
+        """``(count,)`` handles of stored trajectories to draw steps or slices from."""
 
     def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
         layout = _layout_of(storage)

@@ -42,6 +42,24 @@ class NonFiniteTrajectoryWarning(UserWarning):
     """A trajectory was dropped because a reward or its score was NaN or infinite."""
 
 
+def track_trajectories(
+    writer: Writer,
+    score: ScoreFn | None,
+    reward_key: NestedKey,
+    done_key: NestedKey,
+    truncated_key: NestedKey | None,
+    traj_key: NestedKey | None,
+) -> None:
+    """Give a writer what cutting flat batches into scored trajectories needs (shared by both writers)."""
+    writer.score = TrajectoryScore(reward_key=reward_key) if score is None else score
+    writer.reward_key = reward_key
+    writer.done_key = done_key
+    writer.end_keys = (done_key,) if truncated_key is None else (done_key, truncated_key)
+    writer.traj_key = traj_key
+    writer.pending = PendingTrajectories()
+    writer._next_trajectory_id = 0
+
+
 class TrajectoryScoreWriter(Writer):
     """Stores whole trajectories and evicts the lowest-scored one when the storage is full.
 
@@ -125,13 +143,7 @@ class TrajectoryScoreWriter(Writer):
         traj_key: NestedKey | None = COLLECTOR_TRAJ_KEY,
     ) -> None:
         super().__init__()
-        self.score = TrajectoryScore(reward_key=reward_key) if score is None else score
-        self.reward_key = reward_key
-        self.done_key = done_key
-        self.end_keys = (done_key,) if truncated_key is None else (done_key, truncated_key)
-        self.traj_key = traj_key
-        self.pending = PendingTrajectories()
-        self._next_trajectory_id = 0
+        track_trajectories(self, score, reward_key, done_key, truncated_key, traj_key)
         self._write_count = 0
         self._heap: list[tuple[float, int, int, int]] | None = []
 
