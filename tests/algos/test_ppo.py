@@ -218,7 +218,7 @@ def test_bad_config_is_one_line_before_any_env(tmp_path, monkeypatch, algo, over
         raise AssertionError("an env was built before the config was validated")
 
     monkeypatch.setattr(wnepo.envs, "make_env", no_env)
-    cfg = compose_config(f"algo={algo}", override)
+    cfg = compose_config(f"algo={algo}", "budget.episodes=10", override)
     with pytest.raises(ConfigError, match=match) as info:
         run_training(cfg, tmp_path)
     assert "\n" not in str(info.value)
