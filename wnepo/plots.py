@@ -36,8 +36,13 @@ def plot_learning_curve(rows: list[dict], path: Path, title: str = "") -> Path:
     axes[-1].set_xlabel("training episode")
     if title:
         axes[0].set_title(title)
-    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def save_figure(fig, path: Path) -> Path:
+    """Lay out, write (110 dpi) and close ``fig``; every figure of the project goes through here."""
     path = Path(path)
+    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

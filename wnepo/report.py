@@ -616,9 +616,9 @@ def _colors(methods: list[str]) -> dict[str, tuple]:
 
 
 def _save(fig, path: Path) -> None:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    _pyplot().close(fig)
+    from wnepo.plots import save_figure
+
+    save_figure(fig, path)
 
 
 def _placeholder(path: Path, title: str, message: str) -> str:

@@ -23,12 +23,7 @@ TINY = ["progress=false", "video=false", "logger.backend=none", "eval.trials=2",
         "algo.num_conditions=2", "algo.samples_per_condition=2"]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def compose_config(*overrides):

@@ -973,10 +973,9 @@ class ILQGAlgorithm(Algorithm):
 def plot_fig4(history: Sequence[IterationLog], path: Path, title: str = "") -> Path:
     """Figure 4: the controllers' mean return (stochastic training rollouts and, where run, the noise-free
     rollout) and distance per iteration, one thin line per condition."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from wnepo.plots import save_figure
 
     its = [e.iteration for e in history]
     fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
@@ -995,8 +994,4 @@ def plot_fig4(history: Sequence[IterationLog], path: Path, title: str = "") -> P
     axes[1].set_xlabel("iteration k")
     if title:
         axes[0].set_title(title)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
