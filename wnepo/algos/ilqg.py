@@ -76,6 +76,7 @@ from wnepo.control import (
     GaussianMixture,
     LinearGaussianController,
     LinearGaussianDynamics,
+    PolicyTerm,
     QuadraticCost,
     expected_cost,
     fit_dynamics,
@@ -542,9 +543,27 @@ class ILQGTrainer:
         notes.append("no dynamics: controller not updated")
         return None
 
-    def update(self, samples: Sequence[Samples], logs: Sequence[ConditionLog], timing: dict) -> None:
-        """Fit, J controller updates, step adjustment and convergence check for every condition (in place)."""
-        for i, (state, smp, entry) in enumerate(zip(self.conditions, samples, logs, strict=True)):
+    def update(
+        self,
+        samples: Sequence[Samples],
+        logs: Sequence[ConditionLog],
+        timing: dict,
+        policy_terms: Sequence[PolicyTerm | None] | None = None,
+    ) -> None:
+        """Fit, J controller updates, step adjustment and convergence check for every condition (in place).
+
+        Args:
+            samples: one :class:`Samples` per condition.
+            logs: one :class:`ConditionLog` per condition, filled in.
+            timing: ``fit_s`` and ``lqr_s`` are added to.
+            policy_terms: optional BADMM :class:`~wnepo.control.PolicyTerm` per condition (None: plain iLQG),
+                added to the LQR cost of every controller update (Eq. 15).
+        """
+        if policy_terms is None:
+            policy_terms = [None] * len(self.conditions)
+        for i, (state, smp, entry, term) in enumerate(
+            zip(self.conditions, samples, logs, policy_terms, strict=True)
+        ):
             notes = entry.notes
             with _CaptureWarnings(notes):
                 start = time.perf_counter()
@@ -557,7 +576,7 @@ class ILQGTrainer:
                     continue
                 start = time.perf_counter()
                 try:
-                    self._update_condition(state, dynamics, cost, entry)
+                    self._update_condition(state, dynamics, cost, entry, term)
                 except (ValueError, RuntimeError) as err:
                     notes.append(f"update failed, controller kept ({err})")
                 timing["lqr_s"] += time.perf_counter() - start
@@ -565,7 +584,7 @@ class ILQGTrainer:
             for note in notes:
                 log.warning("ilqg iteration %d, condition %d: %s", self.iteration, i, note)
 
-    def _update_condition(self, state, dynamics, cost, entry):
+    def _update_condition(self, state, dynamics, cost, entry, policy=None):
         s = self.settings
         current = state.controller
         laplace = _total_expected_cost(cost, dynamics, current)
@@ -586,7 +605,7 @@ class ILQGTrainer:
         try:
             for _ in range(s.inner_updates):
                 result = lqr_step(
-                    dynamics, cost, new, epsilon, eta=eta, min_eta=s.min_eta, max_eta=s.max_eta,
+                    dynamics, cost, new, epsilon, policy=policy, eta=eta, min_eta=s.min_eta, max_eta=s.max_eta,
                     **self.controller_kwargs,
                 )
                 new, eta = result.controller, float(result.eta)
@@ -626,6 +645,17 @@ class ILQGTrainer:
         if episodes is None:
             return None
         timing = {"rollout_s": time.perf_counter() - start, "fit_s": 0.0, "lqr_s": 0.0}
+        samples, logs = self.summarise(episodes, deterministic_envs)
+        self.update(samples, logs, timing)
+        it = IterationLog(self.iteration, logs, **timing)
+        self.iteration += 1
+        return it
+
+    def summarise(
+        self, episodes: Sequence[Sequence[TensorDictBase]], deterministic_envs: Sequence[Any] | None = None
+    ) -> tuple[list[Samples], list[ConditionLog]]:
+        """The padded :class:`Samples` and the :class:`ConditionLog` of each condition's episodes (plus, with
+        ``deterministic_envs``, one noise-free rollout of each controller, not a training episode)."""
         samples, logs = [], []
         for i, eps in enumerate(episodes):
             notes: list[str] = []
@@ -644,10 +674,7 @@ class ILQGTrainer:
                 entry.deterministic_return = float(ep.get(("next", "reward")).sum())
                 entry.deterministic_distance_m = float(ep.get(("next", "torso_x"))[-1] - ep.get("torso_x")[0])
                 entry.deterministic_fell = bool(ep.get(("next", "terminated"))[-1])
-        self.update(samples, logs, timing)
-        it = IterationLog(self.iteration, logs, **timing)
-        self.iteration += 1
-        return it
+        return samples, logs
 
     # -------------------------------------------------------------------------------------- checkpoints
 
@@ -761,10 +788,146 @@ def settings_from_config(cfg: DictConfig) -> ILQGSettings:
     )
 
 
+def validate_ilqg_config(cfg: DictConfig) -> None:
+    """The checks of ``algo=ilqg``, shared by the guided-policy-search methods; one line per failure."""
+    from wnepo.envs.factory import BIPED_ENVS
+
+    a = cfg.algo
+
+    def require(ok, message):
+        if not ok:
+            raise _config_error(message)
+
+    require(cfg.env.name in BIPED_ENVS,
+            f"env.name={cfg.env.name!r}: algo={a.name} needs a biped env ({', '.join(BIPED_ENVS)}), whose "
+            f"condition= option pins the initial states")
+    for key, low in (("num_conditions", 1), ("samples_per_condition", 2), ("inner_updates", 1),
+                     ("min_alive_samples", 1)):
+        require(_is_int(a.get(key)) and a.get(key) >= low, f"algo.{key}={a.get(key)!r} must be an integer >= {low}")
+    its = a.get("iterations")
+    require(its is None or (_is_int(its) and its > 0), f"algo.iterations={its!r} must be an integer > 0 or null")
+    for key in ("kl_step", "regularization"):
+        require(_is_number(a.get(key)) and a.get(key) > 0, f"algo.{key}={a.get(key)!r} must be a number > 0")
+    lo, hi = a.get("min_step_mult"), a.get("max_step_mult")
+    require(_is_number(lo) and _is_number(hi) and 0 < lo <= 1 <= hi,
+            f"algo.min_step_mult={lo!r}, algo.max_step_mult={hi!r} must satisfy 0 < min <= 1 <= max")
+    lo, hi = a.get("min_eta"), a.get("max_eta")
+    require(_is_number(lo) and _is_number(hi) and 0 < lo < 1 < hi,
+            f"algo.min_eta={lo!r}, algo.max_eta={hi!r} must satisfy 0 < min_eta < 1 < max_eta")
+    require(a.get("step_rule") in ("laplace", "mc"),
+            f"algo.step_rule={a.get('step_rule')!r} is unknown; valid: laplace, mc")
+    tol = a.get("converge_tol")
+    require(_is_number(tol) and tol >= 0, f"algo.converge_tol={tol!r} must be a number >= 0")
+    control = cfg.get("control")
+    require(control is not None and control.get("dynamics") in ("fitted", "mujoco"),
+            f"control.dynamics={None if control is None else control.get('dynamics')!r} is unknown; "
+            f"valid: fitted, mujoco")
+    for key in ("fd_eps", "noise_floor"):
+        require(_is_number(control.get(key)) and control.get(key) > 0,
+                f"control.{key}={control.get(key)!r} must be a number > 0")
+    require(isinstance(control.get("fd_centered"), bool),
+            f"control.fd_centered={control.get('fd_centered')!r} must be true or false")
+    threads = control.get("fd_threads")
+    require(_is_int(threads) and threads >= 1, f"control.fd_threads={threads!r} must be an integer >= 1")
+    prior = a.get("prior")
+    for key in ("max_clusters", "min_samples_per_cluster", "max_samples"):
+        v = prior.get(key)
+        require(_is_int(v) and v >= 1, f"algo.prior.{key}={v!r} must be an integer >= 1")
+    require(_is_number(prior.get("strength")) and prior.get("strength") > 0,
+            f"algo.prior.strength={prior.get('strength')!r} must be a number > 0")
+    init = a.get("init")
+    for key in ("kp", "kd"):
+        require(_is_number(init.get(key)) and init.get(key) >= 0, f"algo.init.{key}={init.get(key)!r} must be >= 0")
+    require(_is_number(init.get("std")) and init.get("std") > 0, f"algo.init.std={init.get('std')!r} must be > 0")
+    try:
+        BipedShaping(**OmegaConf.to_container(a.shaping, resolve=True))
+    except (TypeError, ValueError) as err:
+        raise _config_error(f"algo.shaping: {err}") from err
+    threads = a.get("torch_threads")
+    require(threads is None or (_is_int(threads) and threads > 0),
+            f"algo.torch_threads={threads!r} must be an integer > 0 or null")
+    need = a.num_conditions * a.samples_per_condition
+    require(cfg.budget.episodes >= need,
+            f"budget.episodes={cfg.budget.episodes} cannot hold one iteration of algo.num_conditions="
+            f"{a.num_conditions} x algo.samples_per_condition={a.samples_per_condition} = {need} episodes")
+
+
+
+@dataclass
+class ControllerSetup:
+    """The trajectory-centric half of a run, as ``algo=ilqg`` and the guided-policy-search methods build it.
+
+    Attributes:
+        num_conditions: number of fixed initial states.
+        env_extra: extra ``make_env`` options every condition's env needs (``num_conditions`` above 4).
+        envs: one training env per condition (``make_env(condition=i)``).
+        deterministic_envs: one env per condition for the noise-free rollouts, or None.
+        horizon: T, control steps per episode.
+        cost: the :class:`~wnepo.control.biped_cost.BipedCost` (l = −r of Eq. 26 on T + 1 points).
+        generator: the controllers' noise generator (seeded with ``cfg.seed``).
+        trainer: the :class:`ILQGTrainer`.
+    """
+
+    num_conditions: int
+    env_extra: dict
+    envs: list
+    deterministic_envs: list | None
+    horizon: int
+    cost: BipedCost
+    generator: torch.Generator
+    trainer: ILQGTrainer
+
+    @classmethod
+    def from_config(cls, cfg: DictConfig, run: RunContext) -> ControllerSetup:
+        """Envs, cost, PD-stance initial controllers and the trainer from ``cfg.algo`` and ``cfg.control``."""
+        a = cfg.algo
+        if a.get("torch_threads"):
+            # the LQR's small LAPACK calls run ~10x faster on one thread on a shared 2-core machine
+            torch.set_num_threads(int(a.torch_threads))
+        num_conditions = int(a.num_conditions)
+        env_extra = {"num_conditions": num_conditions} if num_conditions > 4 else {}
+        envs = [run.make_env(seed_offset=1 + i, condition=i, **env_extra) for i in range(num_conditions)]
+        deterministic_envs = None
+        if a.deterministic_rollouts:
+            deterministic_envs = [
+                run.make_env(seed_offset=1001 + i, condition=i, **env_extra) for i in range(num_conditions)
+            ]
+        dm_env = envs[0].base_env._env
+        horizon = int(round(dm_env._step_limit))
+        options = run.env_options
+        height_weight = 50.0 / (0.05**2) if options.get("normalized_z_reward", False) else 50.0
+        cost = BipedCost(
+            horizon=horizon,
+            height_weight=height_weight,
+            shaping=BipedShaping(**OmegaConf.to_container(a.shaping, resolve=True)),
+        )
+        generator = torch.Generator().manual_seed(int(cfg.seed))
+        controller_kwargs = {"action_spec": envs[0].action_spec, "generator": generator}
+        model = dm_env.physics.model.ptr
+        controllers = []
+        for env in envs:
+            x0 = env.reset()["state"].to(torch.float64)
+            controllers.append(pd_stance_controller(
+                model, x0, horizon + 1, float(a.init.kp), float(a.init.kd), float(a.init.std), **controller_kwargs,
+            ))
+        settings = settings_from_config(cfg)
+        step_model = None
+        if settings.dynamics == "mujoco":
+            # the known dynamics are the nominal model: the env's contact parameters with no noise drawn
+            nominal = run.make_env(seed_offset=0, condition=0, **{**env_extra, "contact_noise": 0.0})
+            nominal.reset()
+            step_model = ControlStepModel.from_env(nominal, threads=int(cfg.control.fd_threads))
+            nominal.close()
+        trainer = ILQGTrainer(settings, cost, controllers, horizon, step_model=step_model, seed=int(cfg.seed),
+                              controller_kwargs=controller_kwargs)
+        return cls(num_conditions, env_extra, envs, deterministic_envs, horizon, cost, generator, trainer)
+
+
 class ILQGAlgorithm(Algorithm):
     """``algo=ilqg``: see the module docstring.
 
     Attributes:
+        setup: the :class:`ControllerSetup` (envs, cost, trainer).
         trainer: the :class:`ILQGTrainer`.
         history: the :class:`IterationLog` of every finished iteration.
     """
@@ -773,111 +936,18 @@ class ILQGAlgorithm(Algorithm):
 
     @classmethod
     def validate_config(cls, cfg: DictConfig) -> None:
-        from wnepo.envs.factory import BIPED_ENVS
-
-        a = cfg.algo
-
-        def require(ok, message):
-            if not ok:
-                raise _config_error(message)
-
-        require(cfg.env.name in BIPED_ENVS,
-                f"env.name={cfg.env.name!r}: algo=ilqg needs a biped env ({', '.join(BIPED_ENVS)}), whose "
-                f"condition= option pins the initial states")
-        for key, low in (("num_conditions", 1), ("samples_per_condition", 2), ("inner_updates", 1),
-                         ("min_alive_samples", 1)):
-            require(_is_int(a.get(key)) and a.get(key) >= low, f"algo.{key}={a.get(key)!r} must be an integer >= {low}")
-        its = a.get("iterations")
-        require(its is None or (_is_int(its) and its > 0), f"algo.iterations={its!r} must be an integer > 0 or null")
-        for key in ("kl_step", "regularization"):
-            require(_is_number(a.get(key)) and a.get(key) > 0, f"algo.{key}={a.get(key)!r} must be a number > 0")
-        lo, hi = a.get("min_step_mult"), a.get("max_step_mult")
-        require(_is_number(lo) and _is_number(hi) and 0 < lo <= 1 <= hi,
-                f"algo.min_step_mult={lo!r}, algo.max_step_mult={hi!r} must satisfy 0 < min <= 1 <= max")
-        lo, hi = a.get("min_eta"), a.get("max_eta")
-        require(_is_number(lo) and _is_number(hi) and 0 < lo < 1 < hi,
-                f"algo.min_eta={lo!r}, algo.max_eta={hi!r} must satisfy 0 < min_eta < 1 < max_eta")
-        require(a.get("step_rule") in ("laplace", "mc"),
-                f"algo.step_rule={a.get('step_rule')!r} is unknown; valid: laplace, mc")
-        tol = a.get("converge_tol")
-        require(_is_number(tol) and tol >= 0, f"algo.converge_tol={tol!r} must be a number >= 0")
-        control = cfg.get("control")
-        require(control is not None and control.get("dynamics") in ("fitted", "mujoco"),
-                f"control.dynamics={None if control is None else control.get('dynamics')!r} is unknown; "
-                f"valid: fitted, mujoco")
-        for key in ("fd_eps", "noise_floor"):
-            require(_is_number(control.get(key)) and control.get(key) > 0,
-                    f"control.{key}={control.get(key)!r} must be a number > 0")
-        require(isinstance(control.get("fd_centered"), bool),
-                f"control.fd_centered={control.get('fd_centered')!r} must be true or false")
-        threads = control.get("fd_threads")
-        require(_is_int(threads) and threads >= 1, f"control.fd_threads={threads!r} must be an integer >= 1")
-        prior = a.get("prior")
-        for key in ("max_clusters", "min_samples_per_cluster", "max_samples"):
-            v = prior.get(key)
-            require(_is_int(v) and v >= 1, f"algo.prior.{key}={v!r} must be an integer >= 1")
-        require(_is_number(prior.get("strength")) and prior.get("strength") > 0,
-                f"algo.prior.strength={prior.get('strength')!r} must be a number > 0")
-        init = a.get("init")
-        for key in ("kp", "kd"):
-            require(_is_number(init.get(key)) and init.get(key) >= 0, f"algo.init.{key}={init.get(key)!r} must be >= 0")
-        require(_is_number(init.get("std")) and init.get("std") > 0, f"algo.init.std={init.get('std')!r} must be > 0")
-        try:
-            BipedShaping(**OmegaConf.to_container(a.shaping, resolve=True))
-        except (TypeError, ValueError) as err:
-            raise _config_error(f"algo.shaping: {err}") from err
-        threads = a.get("torch_threads")
-        require(threads is None or (_is_int(threads) and threads > 0),
-                f"algo.torch_threads={threads!r} must be an integer > 0 or null")
-        need = a.num_conditions * a.samples_per_condition
-        require(cfg.budget.episodes >= need,
-                f"budget.episodes={cfg.budget.episodes} cannot hold one iteration of algo.num_conditions="
-                f"{a.num_conditions} x algo.samples_per_condition={a.samples_per_condition} = {need} episodes")
+        validate_ilqg_config(cfg)
 
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
-        a = cfg.algo
-        if a.get("torch_threads"):
-            # the LQR's small LAPACK calls run ~10x faster on one thread on a shared 2-core machine
-            torch.set_num_threads(int(a.torch_threads))
-        self.num_conditions = int(a.num_conditions)
-        self.env_extra = {"num_conditions": self.num_conditions} if self.num_conditions > 4 else {}
-        self.envs = [run.make_env(seed_offset=1 + i, condition=i, **self.env_extra) for i in range(self.num_conditions)]
-        self.deterministic_envs = None
-        if a.deterministic_rollouts:
-            self.deterministic_envs = [
-                run.make_env(seed_offset=1001 + i, condition=i, **self.env_extra) for i in range(self.num_conditions)
-            ]
-        dm_env = self.envs[0].base_env._env
-        self.horizon = int(round(dm_env._step_limit))
-        options = run.env_options
-        height_weight = 50.0 / (0.05**2) if options.get("normalized_z_reward", False) else 50.0
-        self.cost = BipedCost(
-            horizon=self.horizon,
-            height_weight=height_weight,
-            shaping=BipedShaping(**OmegaConf.to_container(a.shaping, resolve=True)),
-        )
-        self.generator = torch.Generator().manual_seed(int(cfg.seed))
-        spec = self.envs[0].action_spec
-        controller_kwargs = {"action_spec": spec, "generator": self.generator}
-        model = dm_env.physics.model.ptr
-        controllers = []
-        for env in self.envs:
-            x0 = env.reset()["state"].to(torch.float64)
-            controllers.append(pd_stance_controller(
-                model, x0, self.horizon + 1, float(a.init.kp), float(a.init.kd), float(a.init.std),
-                **controller_kwargs,
-            ))
-        settings = settings_from_config(cfg)
-        step_model = None
-        if settings.dynamics == "mujoco":
-            # the known dynamics are the nominal model: the env's contact parameters with no noise drawn
-            nominal = run.make_env(seed_offset=0, condition=0, **{**self.env_extra, "contact_noise": 0.0})
-            nominal.reset()
-            step_model = ControlStepModel.from_env(nominal, threads=int(cfg.control.fd_threads))
-            nominal.close()
-        self.trainer = ILQGTrainer(settings, self.cost, controllers, self.horizon, step_model=step_model,
-                                   seed=int(cfg.seed), controller_kwargs=controller_kwargs)
+        self.setup = ControllerSetup.from_config(cfg, run)
+        self.num_conditions = self.setup.num_conditions
+        self.env_extra = self.setup.env_extra
+        self.envs = self.setup.envs
+        self.deterministic_envs = self.setup.deterministic_envs
+        self.trainer = self.setup.trainer
+        self.horizon = self.setup.horizon
+        self.cost = self.setup.cost
         self.history: list[IterationLog] = []
 
     # ------------------------------------------------------------------------------------------ training
