@@ -10,9 +10,11 @@ from __future__ import annotations
 
 from wnepo.algos.base import Algorithm, EnvFactory, RunContext
 from wnepo.algos.baselines import RandomAlgorithm, ZeroAlgorithm, ZeroPolicy
+from wnepo.algos.gps import GPSAlgorithm, GPSPPOAlgorithm, WEGPSAlgorithm
 from wnepo.algos.ilqg import ILQGAlgorithm
 from wnepo.algos.ppo import PPOAlgorithm
 from wnepo.algos.ppo_weighted import WEPPOAlgorithm
+from wnepo.algos.wnepo import WNEPOAlgorithm
 
 ALGORITHMS: dict[str, type[Algorithm]] = {cls.name: cls for cls in (
     ZeroAlgorithm,
@@ -20,6 +22,10 @@ ALGORITHMS: dict[str, type[Algorithm]] = {cls.name: cls for cls in (
     PPOAlgorithm,
     WEPPOAlgorithm,
     ILQGAlgorithm,
+    GPSAlgorithm,
+    WEGPSAlgorithm,
+    GPSPPOAlgorithm,
+    WNEPOAlgorithm,
 )}
 
 

@@ -788,6 +788,79 @@ def settings_from_config(cfg: DictConfig) -> ILQGSettings:
     )
 
 
+def controller_row(entry: IterationLog, recorder) -> dict:
+    """The ``iterations.csv`` row of an iteration's controllers: ``ITERATIONS_FIELDS`` and ``ILQG_FIELDS``
+    (means over conditions; flags as the share of conditions; the policy columns empty)."""
+    row = {
+        "iteration": entry.iteration,
+        "episodes": recorder.episodes,
+        "env_steps": recorder.env_steps,
+        "controller_return": entry.mean("returns"),
+        "controller_distance_m": entry.mean("distance_m"),
+        "policy_return": "",
+        "policy_distance_m": "",
+        "eta": entry.mean("eta"),
+        "kl": entry.mean("kl"),
+    }
+    for name in ILQG_FIELDS:
+        if name in ("rollout_s", "fit_s", "lqr_s"):
+            row[name] = getattr(entry, name)
+        elif name in ("kl_met", "eta_at_bound", "converged", "deterministic_fell"):
+            flags = [getattr(c, name) for c in entry.conditions if getattr(c, name) is not None]
+            row[name] = sum(bool(v) for v in flags) / len(flags) if flags else ""
+        elif name == "notes":
+            row[name] = " | ".join(f"c{c.condition}: {n}" for c in entry.conditions for n in c.notes)
+        else:
+            row[name] = entry.mean(name)
+    return row
+
+
+class IterationWriter:
+    """Writes ``iterations.csv`` (one row per iteration) and ``ilqg_conditions.csv`` (one per iteration and
+    condition) as iterations finish, flushed each time, and logs the numeric columns as ``PREFIX/<column>``.
+
+    Args:
+        run_dir: the run directory.
+        extra_fields: the columns after ``ITERATIONS_FIELDS``.
+        logger: a TorchRL logger or None.
+        prefix: the logger's scalar prefix (the method's name).
+    """
+
+    def __init__(self, run_dir: Path, extra_fields: Sequence[str], *, logger=None, prefix: str = "ilqg"):
+        self.run_dir = Path(run_dir)
+        self.fields = (*ITERATIONS_FIELDS, *extra_fields)
+        self.logger = logger
+        self.prefix = prefix
+
+    def __enter__(self) -> IterationWriter:
+        self._f_it = (self.run_dir / "iterations.csv").open("w", newline="")
+        self._f_c = (self.run_dir / "ilqg_conditions.csv").open("w", newline="")
+        self._it = csv.DictWriter(self._f_it, fieldnames=self.fields, extrasaction="ignore")
+        self._c = csv.DictWriter(self._f_c, fieldnames=CONDITION_FIELDS)
+        self._it.writeheader()
+        self._c.writeheader()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._f_it.close()
+        self._f_c.close()
+
+    def write(self, entry: IterationLog, row: dict) -> None:
+        """One iteration: ``row`` (a dict over ``self.fields``) and the per-condition rows of ``entry``."""
+        self._it.writerow(row)
+        for c in entry.conditions:
+            values = dataclasses.asdict(c)
+            values["return"] = values.pop("returns")
+            values["notes"] = " | ".join(c.notes)
+            self._c.writerow({"iteration": entry.iteration, **{k: values.get(k, "") for k in CONDITION_FIELDS[1:]}})
+        self._f_it.flush()
+        self._f_c.flush()
+        if self.logger is not None:
+            for key, value in row.items():
+                if key != "iteration" and isinstance(value, int | float) and math.isfinite(value):
+                    self.logger.log_scalar(f"{self.prefix}/{key}", float(value), step=entry.iteration)
+
+
 def validate_ilqg_config(cfg: DictConfig) -> None:
     """The checks of ``algo=ilqg``, shared by the guided-policy-search methods; one line per failure."""
     from wnepo.envs.factory import BIPED_ENVS
@@ -957,12 +1030,7 @@ class ILQGAlgorithm(Algorithm):
         recorder = self.run.recorder
         max_iterations = a.get("iterations")
         run_dir = Path(self.run.run_dir)
-        with (run_dir / "iterations.csv").open("w", newline="") as f_it, \
-                (run_dir / "ilqg_conditions.csv").open("w", newline="") as f_c:
-            it_writer = csv.DictWriter(f_it, fieldnames=(*ITERATIONS_FIELDS, *ILQG_FIELDS))
-            c_writer = csv.DictWriter(f_c, fieldnames=CONDITION_FIELDS)
-            it_writer.writeheader()
-            c_writer.writeheader()
+        with IterationWriter(run_dir, ILQG_FIELDS, logger=self.run.logger, prefix="ilqg") as writer:
             while not recorder.exhausted and (max_iterations is None or self.trainer.iteration < max_iterations):
                 entry = self.trainer.step(
                     self.envs,
@@ -974,54 +1042,13 @@ class ILQGAlgorithm(Algorithm):
                     log.warning("ilqg: the budget ran out during iteration %d's rollouts", self.trainer.iteration)
                     break
                 self.history.append(entry)
-                self._write(entry, it_writer, c_writer)
-                f_it.flush()
-                f_c.flush()
+                writer.write(entry, controller_row(entry, recorder))
                 if entry.converged and a.stop_when_converged:
                     break
         self._summarise()
         if self.history:
             plot_fig4(self.history, run_dir / "fig4.png", title=f"ilqg ({self.cfg.control.dynamics} dynamics), "
                                                                    f"seed {self.cfg.seed}")
-
-    def _row(self, entry: IterationLog) -> dict:
-        recorder = self.run.recorder
-        row = {
-            "iteration": entry.iteration,
-            "episodes": recorder.episodes,
-            "env_steps": recorder.env_steps,
-            "controller_return": entry.mean("returns"),
-            "controller_distance_m": entry.mean("distance_m"),
-            "policy_return": "",
-            "policy_distance_m": "",
-            "eta": entry.mean("eta"),
-            "kl": entry.mean("kl"),
-        }
-        for name in ILQG_FIELDS:
-            if name in ("rollout_s", "fit_s", "lqr_s"):
-                row[name] = getattr(entry, name)
-            elif name in ("kl_met", "eta_at_bound", "converged", "deterministic_fell"):
-                flags = [getattr(c, name) for c in entry.conditions if getattr(c, name) is not None]
-                row[name] = sum(bool(v) for v in flags) / len(flags) if flags else ""
-            elif name == "notes":
-                row[name] = " | ".join(f"c{c.condition}: {n}" for c in entry.conditions for n in c.notes)
-            else:
-                row[name] = entry.mean(name)
-        return row
-
-    def _write(self, entry: IterationLog, it_writer, c_writer) -> None:
-        row = self._row(entry)
-        it_writer.writerow(row)
-        for c in entry.conditions:
-            values = dataclasses.asdict(c)
-            values["return"] = values.pop("returns")
-            values["notes"] = " | ".join(c.notes)
-            c_writer.writerow({"iteration": entry.iteration, **{k: values.get(k, "") for k in CONDITION_FIELDS[1:]}})
-        logger = self.run.logger
-        if logger is not None:
-            for key, value in row.items():
-                if key != "iteration" and isinstance(value, int | float) and math.isfinite(value):
-                    logger.log_scalar(f"ilqg/{key}", float(value), step=entry.iteration)
 
     def _summarise(self) -> None:
         converged = next((e.iteration for e in self.history if e.converged), None)
@@ -1040,9 +1067,11 @@ class ILQGAlgorithm(Algorithm):
         self.trainer.load_state_dict(state)
 
 
-def plot_fig4(history: Sequence[IterationLog], path: Path, title: str = "") -> Path:
+def plot_fig4(history: Sequence[IterationLog], path: Path, title: str = "",
+              policy: Sequence[tuple[float, float]] | None = None) -> Path:
     """Figure 4: the controllers' mean return (stochastic training rollouts and, where run, the noise-free
-    rollout) and distance per iteration, one thin line per condition."""
+    rollout) and distance per iteration, one thin line per condition; with ``policy`` (one (return, distance)
+    per iteration, e.g. the guided methods' noise-free policy rollouts) a line for the policy too."""
     import matplotlib.pyplot as plt
 
     from wnepo.plots import save_figure
@@ -1058,6 +1087,9 @@ def plot_fig4(history: Sequence[IterationLog], path: Path, title: str = "") -> P
         det_values = [e.mean(det) for e in history]
         if any(np.isfinite(det_values)):
             ax.plot(its, det_values, "s--", color="C1", label="noise-free controller (mean)")
+        if policy is not None:
+            column = 0 if name == "returns" else 1
+            ax.plot(its, [p[column] for p in policy], "^-", color="C2", label="noise-free policy (mean)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize="small")

@@ -115,6 +115,27 @@ def validate_ppo_config(cfg: DictConfig) -> None:
              f"algo.mini_batch_size={algo.mini_batch_size} transitions")
 
 
+def build_actor(cfg: DictConfig, run: RunContext) -> tuple[GaussianActor, ObservationNormalizer]:
+    """The Gaussian policy of ``cfg.algo.actor`` (Eq. 5) for the run's env, with its observation normaliser.
+
+    Every network method builds its policy here, so PPO, the imitation of GPS and the hand-over of ``gps_ppo``
+    and ``wnepo`` use one network class and one config block.
+    """
+    algo = cfg.algo
+    env = run.make_env()
+    try:
+        obs_dim = int(env.observation_spec["observation"].shape[-1])
+        action_spec = env.action_spec
+    finally:
+        env.close()
+    normalizer = ObservationNormalizer(obs_dim, clip=float(algo.obs_norm.clip))
+    actor = GaussianActor(
+        obs_dim, int(action_spec.shape[-1]), action_spec=action_spec, normalizer=normalizer,
+        hidden_sizes=list(algo.actor.hidden_sizes), activation=algo.actor.activation,
+        init_std=float(algo.actor.init_std), min_std=float(algo.actor.min_std), max_std=float(algo.actor.max_std))
+    return actor, normalizer
+
+
 class PPOAlgorithm(Algorithm):
     """PPO-clip with the Gaussian policy of Eq. 5; see the module docstring.
 
@@ -136,19 +157,8 @@ class PPOAlgorithm(Algorithm):
             # Process-wide: these networks are small, and intra-op threads only add synchronisation cost
             # (a 2-thread forward pass measured 13 ms against 0.06 ms on one thread on a busy 2-core machine).
             torch.set_num_threads(int(algo.torch_threads))
-        env = run.make_env()
-        try:
-            obs_dim = int(env.observation_spec["observation"].shape[-1])
-            action_spec = env.action_spec
-        finally:
-            env.close()
-        action_dim = int(action_spec.shape[-1])
-        self.normalizer = ObservationNormalizer(obs_dim, clip=float(algo.obs_norm.clip))
-        self.actor = GaussianActor(
-            obs_dim, action_dim, action_spec=action_spec, normalizer=self.normalizer,
-            hidden_sizes=list(algo.actor.hidden_sizes), activation=algo.actor.activation,
-            init_std=float(algo.actor.init_std), min_std=float(algo.actor.min_std),
-            max_std=float(algo.actor.max_std))
+        self.actor, self.normalizer = build_actor(cfg, run)
+        obs_dim = int(self.normalizer.mean.shape[-1])
         self.critic = make_critic(obs_dim, hidden_sizes=list(algo.critic.hidden_sizes),
                                   activation=algo.critic.activation, normalizer=self.normalizer)
         self.loss = self._make_loss()
@@ -219,6 +229,8 @@ class PPOAlgorithm(Algorithm):
                     if steps >= int(self.cfg.algo.mini_batch_size):
                         self._train_iteration(torch.cat(chunks, dim=-1))
                         collector.update_policy_weights_()
+                        if not recorder.exhausted:
+                            self._after_iteration()
                     chunks, steps, episodes = [], 0, 0
                 if last:
                     break
@@ -230,6 +242,9 @@ class PPOAlgorithm(Algorithm):
 
     def _observe(self, batch: TensorDictBase) -> None:
         """Hook for every collected batch (WE-PPO stores it in its buffer)."""
+
+    def _after_iteration(self) -> None:
+        """Hook after each policy update while budget remains (WNEPO's controllers add trajectories here)."""
 
     # ----------------------------------------------------------------------------------------------------
     # update

@@ -228,24 +228,10 @@ def fit_dynamics(
 
     y = torch.cat([X[..., :-1, :], U[..., :-1, :], X[..., 1:, :]], dim=-1)  # (..., N, T-1, D)
     w = valid[..., :-1] * valid[..., 1:]  # (..., N, T-1)
-    n = w.sum(-2)  # (..., T-1)
-    mean = (w.unsqueeze(-1) * y).sum(-3) / n.clamp(min=1.0).unsqueeze(-1)
-    centred = (y - mean.unsqueeze(-3)) * w.unsqueeze(-1).sqrt()
-    scatter = torch.einsum("...nti,...ntj->...tij", centred, centred) / n.clamp(min=1.0)[..., None, None]
+    n, mean, scatter = _weighted_moments(y, w)
 
     niw, x0_prior = _resolve_prior(prior, X, U, mask, D)
-    if niw is None:
-        few = (n < 2).nonzero()
-        if few.numel():
-            t = int(few[0, -1])
-            raise ValueError(
-                f"cannot fit dynamics at step {t} on {int(n[tuple(few[0])])} valid sample(s) without a prior; "
-                "give at least 2 samples or a prior"
-            )
-        sigma = sym(scatter)
-    else:
-        mean = torch.where((n == 0).unsqueeze(-1), niw.mu0.expand_as(mean), mean)
-        sigma = niw.posterior_cov(n, mean, scatter)
+    mean, sigma = _joint_gaussian(n, mean, scatter, niw, "dynamics")
 
     Fm, fv, cov = _condition(sigma, mean, dX, dZ, regularization)
     Fm = torch.cat([Fm, Fm.new_zeros(*Fm.shape[:-3], 1, dX, dZ)], dim=-3)
@@ -285,8 +271,40 @@ def _resolve_prior(prior, X, U, mask, D):
     return niw, x0_prior
 
 
-def _condition(sigma, mean, dX, dZ, regularization):
-    """Conditions the joint Gaussian ``(..., D, D)`` of [z; x'] on z (Eq. 11-12)."""
+def _weighted_moments(y, w):
+    """Per-step count, weighted mean and (1/n) scatter of points ``y (..., N, S, D)`` with weights ``w (..., N, S)``.
+
+    Returns:
+        ``n (..., S)``, ``mean (..., S, D)`` and ``scatter (..., S, D, D)`` (zero where n = 0).
+    """
+    n = w.sum(-2)  # (..., S)
+    mean = (w.unsqueeze(-1) * y).sum(-3) / n.clamp(min=1.0).unsqueeze(-1)
+    centred = (y - mean.unsqueeze(-3)) * w.unsqueeze(-1).sqrt()
+    scatter = torch.einsum("...nti,...ntj->...tij", centred, centred) / n.clamp(min=1.0)[..., None, None]
+    return n, mean, scatter
+
+
+def _joint_gaussian(n, mean, scatter, niw, what):
+    """Mean and covariance of the joint Gaussian per step: empirical, or MAP under ``niw``.
+
+    Without a prior every step needs two valid samples (``ValueError`` naming the step and ``what``
+    is fitted); with one, a step without samples takes the prior's mean.
+    """
+    if niw is None:
+        few = (n < 2).nonzero()
+        if few.numel():
+            t = int(few[0, -1])
+            raise ValueError(
+                f"cannot fit {what} at step {t} on {int(n[tuple(few[0])])} valid sample(s) without a prior; "
+                "give at least 2 samples or a prior"
+            )
+        return mean, sym(scatter)
+    mean = torch.where((n == 0).unsqueeze(-1), niw.mu0.expand_as(mean), mean)
+    return mean, niw.posterior_cov(n, mean, scatter)
+
+
+def _condition(sigma, mean, dX, dZ, regularization, name="fit_dynamics"):
+    """Conditions the joint Gaussian ``(..., D, D)`` of [z; x'] on z (Eq. 11-12); ``name`` labels messages."""
     reg = regularization
     eye = eye_like(dZ, sigma)
     s_zz, s_zy, s_yy = sigma[..., :dZ, :dZ], sigma[..., :dZ, dZ:], sigma[..., dZ:, dZ:]
@@ -298,17 +316,18 @@ def _condition(sigma, mean, dX, dZ, regularization):
             break
         extra = torch.where(bad, torch.where(extra == 0, 10 * reg + 1e-12, 10 * extra), extra)
         log.warning(
-            "fit_dynamics: cov(z, z) not positive definite at %d step(s); regularisation raised to %.3g",
+            "%s: cov(z, z) not positive definite at %d step(s); regularisation raised to %.3g",
+            name,
             int(bad.sum()),
             float(extra.max()),
         )
     else:
-        raise ValueError("fit_dynamics: cov(z, z) could not be made positive definite (is the data degenerate?)")
+        raise ValueError(f"{name}: cov(z, z) could not be made positive definite (is the data degenerate?)")
     G = torch.cholesky_solve(s_zy, L)  # cov(z,z)^{-1} cov(z, x')
     Fm = G.transpose(-1, -2)
     fv = mean[..., dZ:] - (Fm @ mean[..., :dZ].unsqueeze(-1)).squeeze(-1)
     W = torch.linalg.solve_triangular(L, s_zy, upper=False)
     cov = sym(s_yy - W.transpose(-1, -2) @ W)
-    for name, a in (("Fm", Fm), ("fv", fv), ("cov", cov)):
-        check_finite(f"fit_dynamics result {name}", a)
+    for label, a in (("Fm", Fm), ("fv", fv), ("cov", cov)):
+        check_finite(f"{name} result {label}", a)
     return Fm, fv, cov

@@ -7,6 +7,9 @@ pseudo-samples in mean and covariance (m = n0 = strength). cbfinn/gps sets n0 = 
 tends to 1 for many points and turns negative for few (reference §1.4); a constant avoids that. This is
 what lets :func:`~wnepo.control.fit_dynamics` work with ~5 samples where plain regression is singular.
 
+The machinery is :class:`PooledGMMPrior`; a subclass says which tuples it pools (``_tuples``):
+:class:`DynamicsPriorGMM` the transitions, :class:`wnepo.gps.PolicyPriorGMM` the pairs [x_t; π(x_t)].
+
 Example:
     >>> import torch
     >>> from wnepo.control import DynamicsPriorGMM, fit_dynamics
@@ -30,14 +33,16 @@ from ._checks import as_f64, check_finite
 from .dynamics import NormalInverseWishart
 from .gmm import GaussianMixture
 
-__all__ = ["DynamicsPriorGMM"]
+__all__ = ["DynamicsPriorGMM", "PooledGMMPrior"]
 
 
 @dataclass(frozen=True, eq=False)
-class DynamicsPriorGMM:
-    """GMM prior on the dynamics of one condition; immutable, :meth:`update` returns a new prior.
+class PooledGMMPrior:
+    """GMM prior pooled over the tuples of recent trajectories; immutable, :meth:`update` returns a new prior.
 
-    Defaults are cbfinn/gps's (``dynamics/config.py``). The number of components is
+    A subclass defines ``_tuples(X, U, valid)``, the per-step points ``(N, S, D)`` of a batch of
+    trajectories and which of them are valid ``(N, S)``, and ``_D``, how D is made, for messages. Defaults
+    are cbfinn/gps's (``dynamics/config.py``). The number of components is
     ``max(2, min(max_clusters, P // min_samples_per_cluster))`` for P pooled points; EM is seeded
     (``seed``) and warm-started from the previous mixture when that number is unchanged, so a
     sequence of updates is deterministic.
@@ -49,8 +54,7 @@ class DynamicsPriorGMM:
         strength: pseudo-counts m = n0 of the prior per step.
         seed: seed of the EM initialisation.
         max_iterations: EM iteration cap.
-        points: the kept trajectories' valid transitions, one ``(n_i, 2dX+dU)`` tensor each.
-        initial_states: ``(n, dX)`` their initial states.
+        points: the kept trajectories' valid tuples, one ``(n_i, D)`` tensor each.
         gmm: the fitted mixture, ``None`` before the first :meth:`update`.
     """
 
@@ -61,8 +65,9 @@ class DynamicsPriorGMM:
     seed: int = 0
     max_iterations: int = 100
     points: tuple[torch.Tensor, ...] = ()
-    initial_states: torch.Tensor | None = None
     gmm: GaussianMixture | None = None
+
+    _D = "D"
 
     def __post_init__(self):
         if self.max_clusters < 1 or self.min_samples_per_cluster < 1 or self.max_samples < 1:
@@ -73,70 +78,101 @@ class DynamicsPriorGMM:
         if not self.strength > 0:
             raise ValueError(f"strength must be > 0, got {self.strength}")
 
-    def update(self, X: torch.Tensor, U: torch.Tensor, mask: torch.Tensor | None = None) -> DynamicsPriorGMM:
+    def _tuples(self, X: torch.Tensor, U: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Points ``(N, S, D)`` of the trajectories and their validity ``(N, S)`` bool."""
+        raise NotImplementedError
+
+    def _kept(self, X: torch.Tensor) -> dict:
+        """Extra fields an :meth:`update` replaces, besides ``points`` and ``gmm``."""
+        return {}
+
+    def _inputs(self, X, U, mask, finite=False):
+        X, U = as_f64("X", X), as_f64("U", U)
+        if X.ndim != 3 or U.ndim != 3 or X.shape[:2] != U.shape[:2]:
+            raise ValueError(f"X must be (N, T, dX) and U (N, T, dU), got {tuple(X.shape)} and {tuple(U.shape)}")
+        if finite:
+            check_finite("X", X)
+            check_finite("U", U)
+        N, T, _ = X.shape
+        valid = torch.ones(N, T, dtype=torch.bool) if mask is None else torch.as_tensor(mask, dtype=torch.bool)
+        if valid.shape != (N, T):
+            raise ValueError(f"mask must have shape (N, T) = {(N, T)}, got {tuple(valid.shape)}")
+        return X, U, valid
+
+    def update(self, X: torch.Tensor, U: torch.Tensor, mask: torch.Tensor | None = None):
         """Adds trajectories, keeps the last ``max_samples`` and refits the mixture.
 
         Args:
             X: ``(N, T, dX)`` states.
             U: ``(N, T, dU)`` actions.
-            mask: optional ``(N, T)`` bool validity (a transition t is kept when t and t+1 are valid).
+            mask: optional ``(N, T)`` bool validity (see the subclass for which tuples it keeps).
 
         Returns:
-            A new :class:`DynamicsPriorGMM`.
+            A new prior of the same class.
         """
-        X, U = as_f64("X", X), as_f64("U", U)
-        if X.ndim != 3 or U.ndim != 3 or X.shape[:2] != U.shape[:2]:
-            raise ValueError(f"X must be (N, T, dX) and U (N, T, dU), got {tuple(X.shape)} and {tuple(U.shape)}")
-        check_finite("X", X)
-        check_finite("U", U)
-        N, T, _ = X.shape
-        valid = torch.ones(N, T, dtype=torch.bool) if mask is None else torch.as_tensor(mask, dtype=torch.bool)
-        if valid.shape != (N, T):
-            raise ValueError(f"mask must have shape (N, T) = {(N, T)}, got {tuple(valid.shape)}")
-        y = torch.cat([X[:, :-1], U[:, :-1], X[:, 1:]], dim=-1)
-        keep = valid[:, :-1] & valid[:, 1:]
-        new_points = tuple(y[i][keep[i]] for i in range(N))
+        X, U, valid = self._inputs(X, U, mask, finite=True)
+        y, keep = self._tuples(X, U, valid)
+        new_points = tuple(y[i][keep[i]] for i in range(X.shape[0]))
         if self.points and new_points[0].shape[-1] != self.points[0].shape[-1]:
-            raise ValueError(
-                f"trajectories have D = 2dX+dU = {new_points[0].shape[-1]}, the prior holds {self.points[0].shape[-1]}"
-            )
+            got, held = new_points[0].shape[-1], self.points[0].shape[-1]
+            raise ValueError(f"trajectories have D = {self._D} = {got}, the prior holds {held}")
         points = (self.points + new_points)[-self.max_samples :]
-        x0 = X[:, 0] if self.initial_states is None else torch.cat([self.initial_states, X[:, 0]])
-        x0 = x0[-self.max_samples :]
         data = torch.cat(points)
         K = int(max(2, min(self.max_clusters, data.shape[0] // self.min_samples_per_cluster)))
         gmm = GaussianMixture.fit(data, K, seed=self.seed, init=self.gmm, max_iterations=self.max_iterations)
-        return dataclasses.replace(self, points=points, initial_states=x0, gmm=gmm)
+        return dataclasses.replace(self, points=points, gmm=gmm, **self._kept(X))
 
     def eval(self, X: torch.Tensor, U: torch.Tensor, mask: torch.Tensor | None = None) -> NormalInverseWishart:
         """The per-step prior for a fit on ``X (N, T, dX)``, ``U (N, T, dU)``.
 
-        At step t the responsibilities of the N points ``[x_t; u_t; x_{t+1}]`` are averaged into
-        component weights w_k, and the prior is the moment-matched mixture
+        At step t the responsibilities of the N points of that step are averaged (over the valid ones)
+        into component weights w_k, and the prior is the moment-matched mixture
         ``mu0 = Σ w_k μ_k``, ``Phi = m Σ w_k (Σ_k + (μ_k − mu0)(μ_k − mu0)ᵀ)``, ``m = n0 = strength``.
 
         Returns:
-            :class:`NormalInverseWishart` with ``mu0 (T-1, D)``, ``Phi (T-1, D, D)``.
+            :class:`NormalInverseWishart` with ``mu0 (S, D)``, ``Phi (S, D, D)`` for the S steps of
+            the subclass's tuples.
         """
         if self.gmm is None:
-            raise ValueError("DynamicsPriorGMM.eval called before update(): the prior holds no data")
-        X, U = as_f64("X", X), as_f64("U", U)
-        N, T, _ = X.shape
-        y = torch.cat([X[:, :-1], U[:, :-1], X[:, 1:]], dim=-1)  # (N, T-1, D)
-        if y.shape[-1] != self.gmm.means.shape[-1]:
-            raise ValueError(
-                f"samples have D = 2dX+dU = {y.shape[-1]}, the prior was fitted on D = {self.gmm.means.shape[-1]}"
-            )
-        w = torch.ones(N, T - 1, dtype=torch.float64)
-        if mask is not None:
-            m = torch.as_tensor(mask, dtype=torch.float64)
-            w = m[:, :-1] * m[:, 1:]
-        resp = self.gmm.responsibilities(y.reshape(-1, y.shape[-1])).reshape(N, T - 1, -1)
+            raise ValueError(f"{type(self).__name__}.eval called before update(): the prior holds no data")
+        X, U, valid = self._inputs(X, U, mask)
+        y, keep = self._tuples(X, U, valid)  # (N, S, D)
+        N, S, D = y.shape
+        if D != self.gmm.means.shape[-1]:
+            held = self.gmm.means.shape[-1]
+            raise ValueError(f"samples have D = {self._D} = {D}, the prior was fitted on D = {held}")
+        w = keep.to(torch.float64)
+        resp = self.gmm.responsibilities(y.reshape(-1, D)).reshape(N, S, -1)
         # steps with no valid sample fall back on the mixture's own weights
         avg = (w.unsqueeze(-1) * resp).sum(0) + 1e-12 * self.gmm.weights
         mu0, phi = self.gmm.moments(avg)
-        s = torch.full((T - 1,), float(self.strength), dtype=torch.float64)
+        s = torch.full((S,), float(self.strength), dtype=torch.float64)
         return NormalInverseWishart(mu0, phi * s[:, None, None], s, s)
+
+
+@dataclass(frozen=True, eq=False)
+class DynamicsPriorGMM(PooledGMMPrior):
+    """GMM prior on the dynamics of one condition, over the transitions y = [x_t; u_t; x_{t+1}], t < T-1.
+
+    See :class:`PooledGMMPrior` for the fields and defaults; :meth:`update` also keeps the initial
+    states of the last ``max_samples`` trajectories, and a transition t is kept when t and t+1 are valid.
+    :meth:`eval` returns ``mu0 (T-1, 2dX+dU)``.
+
+    Attributes:
+        initial_states: ``(n, dX)`` the kept trajectories' initial states.
+    """
+
+    initial_states: torch.Tensor | None = None
+
+    _D = "2dX+dU"
+
+    def _tuples(self, X, U, valid):
+        y = torch.cat([X[:, :-1], U[:, :-1], X[:, 1:]], dim=-1)
+        return y, valid[:, :-1] & valid[:, 1:]
+
+    def _kept(self, X):
+        x0 = X[:, 0] if self.initial_states is None else torch.cat([self.initial_states, X[:, 0]])
+        return {"initial_states": x0[-self.max_samples :]}
 
     def initial_state(self) -> NormalInverseWishart | None:
         """Prior ``(dX,)`` on the initial state: kept trajectories' mean and diagonal variance."""

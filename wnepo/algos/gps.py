@@ -1,0 +1,351 @@
+"""``algo=gps``, ``algo=we_gps`` and ``algo=gps_ppo``: guided policy search by BADMM (§3.2, §4.1.3).
+
+* ``gps`` — the BADMM iterations of :mod:`wnepo.gps.trainer` until the budget is spent: controllers on the
+  simulator state, one per fixed initial condition, KL-constrained LQR steps with the policy terms of Eq. 15,
+  and the network's mean trained by Eq. 25 on a FIFO buffer (the paper's "traditional" buffer) of as many
+  transitions as the weighted buffer can hold (``buffer.capacity`` × the episode length, 600 × 400 by default;
+  with ``buffer=fifo``, ``buffer.capacity_transitions``).
+* ``we_gps`` — the same, with the policy's training set kept by the weighted buffer (``buffer=weighted``,
+  Eq. 6: whole trajectories, the lowest-scored out).
+* ``gps_ppo`` — ``gps`` until the controllers' cost converges (Algorithm 1 line 10: every condition's
+  |E_p[l] − E_p̂[l]| <= ``algo.converge_tol``; or when the imitation phase would overrun
+  ``algo.max_imitation_fraction`` of the budget), then PPO (:mod:`wnepo.algos.ppo`) on on-policy data only, no
+  buffer, starting from the imitated network (its mean, and the state-independent σ of Eq. 24).
+
+The policy evaluated at the end is the network (the protocol of :mod:`wnepo.evaluate`). Logs:
+``iterations.csv`` (``ITERATIONS_FIELDS``, then :data:`GPS_FIELDS`: the policy's and the controllers'
+noise-free reward and distance, η, ν, λ, KL(p ‖ π) per iteration), ``ilqg_conditions.csv``,
+``imitation.csv`` (RMSE per epoch, Figure 5), ``fig4.png`` and ``fig5.png``; ``results.json`` gets
+``switch_episode`` (``gps_ppo``) and the number of BADMM iterations.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+
+from wnepo.algos.base import Algorithm, RunContext
+from wnepo.algos.ilqg import (
+    ILQG_FIELDS,
+    ControllerSetup,
+    IterationWriter,
+    _config_error,
+    _is_int,
+    _is_number,
+    controller_row,
+    plot_fig4,
+    validate_ilqg_config,
+)
+from wnepo.algos.ppo import PPOAlgorithm, build_actor, validate_ppo_config
+from wnepo.algos.ppo_weighted import buffer_capacity_transitions
+from wnepo.buffers import SOURCE_CONTROLLER, SOURCE_POLICY, TRAJ_SOURCE_KEY, fifo_replay_buffer, weighted_replay_buffer
+from wnepo.gps.badmm import NU_SCHEDULES, TARGET_FORMS
+from wnepo.gps.trainer import BADMMTrainer, GPSIterationLog, NonFinitePolicyError, buffer_contents, settings_from_config
+from wnepo.report import IMITATION_FIELDS
+
+log = logging.getLogger(__name__)
+
+#: Columns of ``iterations.csv`` after ``ITERATIONS_FIELDS`` for the guided methods.
+GPS_FIELDS = ("phase", "policy_fall_rate", "policy_kl", "policy_std", "nu_mean", "lambda_norm", "imitation_rmse",
+              "imitation_epochs", "controller_cost_gap", "buffer_transitions", "buffer_controller_trajectories",
+              "buffer_policy_trajectories", "imitation_s", *ILQG_FIELDS)
+
+
+def validate_badmm_config(cfg: DictConfig) -> None:
+    """The checks of the BADMM keys (``algo.badmm``), the iLQG keys and the actor's; one line per failure."""
+    validate_ilqg_config(cfg)
+    b = cfg.algo.get("badmm")
+
+    def require(ok, message):
+        if not ok:
+            raise _config_error(message)
+
+    require(b is not None, "algo.badmm is missing: the guided methods need their BADMM settings")
+    require(b.get("target_form") in TARGET_FORMS,
+            f"algo.badmm.target_form={b.get('target_form')!r} is unknown; valid: {', '.join(TARGET_FORMS)}")
+    require(b.get("nu_schedule") in NU_SCHEDULES,
+            f"algo.badmm.nu_schedule={b.get('nu_schedule')!r} is unknown; valid: {', '.join(NU_SCHEDULES)}")
+    for key in ("dual_rate", "ent_reg", "policy_weight_decay"):
+        require(_is_number(b.get(key)) and b.get(key) >= 0, f"algo.badmm.{key}={b.get(key)!r} must be a number >= 0")
+    for key in ("init_nu", "policy_lr", "nu_increase", "nu_decrease", "min_nu", "max_nu", "regularization"):
+        require(_is_number(b.get(key)) and b.get(key) > 0, f"algo.badmm.{key}={b.get(key)!r} must be a number > 0")
+    require(b.min_nu <= b.init_nu <= b.max_nu,
+            f"algo.badmm.init_nu={b.init_nu!r} must lie in [min_nu, max_nu] = [{b.min_nu}, {b.max_nu}]")
+    for key in ("policy_epochs", "policy_batch_size"):
+        require(_is_int(b.get(key)) and b.get(key) > 0, f"algo.badmm.{key}={b.get(key)!r} must be an integer > 0")
+    for key in ("dual_precondition", "policy_prior", "evaluate_policy"):
+        require(isinstance(b.get(key), bool), f"algo.badmm.{key}={b.get(key)!r} must be true or false")
+    frac = cfg.algo.get("max_imitation_fraction")
+    require(frac is None or (_is_number(frac) and 0 < frac <= 1),
+            f"algo.max_imitation_fraction={frac!r} must be a number in (0, 1] or null")
+
+
+def _policy_buffer(cfg: DictConfig, horizon: int, weighted: bool):
+    """The policy's training set: a weighted buffer (``we_gps``) or a FIFO one of the same transition capacity."""
+    b = cfg.buffer
+    if weighted:
+        if b.kind != "weighted":
+            raise _config_error(f"buffer.kind={b.kind!r}: algo={cfg.algo.name} trains on the weighted buffer; "
+                                f"use buffer=weighted (or algo=gps for the FIFO buffer)")
+        return weighted_replay_buffer(
+            int(b.capacity), alpha=tuple(b.alpha), gamma=float(b.gamma), sampler="transition",
+            max_transitions=None if b.get("max_transitions") is None else int(b.max_transitions),
+            max_trajectory_length=horizon)
+    return fifo_replay_buffer(buffer_capacity_transitions(b, horizon), sampler="transition")
+
+
+def buffer_sources(buffer) -> tuple[int, int, int]:
+    """(transitions, controller trajectories, policy trajectories) in a wnepo buffer, from ``("traj", "source")``."""
+    data = buffer_contents(buffer)
+    if data is None:
+        return 0, 0, 0
+    ids, sources = data.get(("traj", "id")), data.get(TRAJ_SOURCE_KEY) if TRAJ_SOURCE_KEY in data.keys(True) else None
+    if sources is None:
+        return int(data.shape[0]), 0, 0
+    counts = []
+    for source in (SOURCE_CONTROLLER, SOURCE_POLICY):
+        counts.append(int(torch.unique(ids[sources.reshape(-1) == source]).numel()))
+    return int(data.shape[0]), counts[0], counts[1]
+
+
+class Guidance:
+    """What the four guided methods share: the controllers, the :class:`~wnepo.gps.trainer.BADMMTrainer`,
+    the imitation-phase budget rule and the logs.
+
+    Args:
+        cfg: the run's config.
+        run: the run context.
+        actor: the policy network.
+        normalizer: its observation normaliser (updated before each policy step when ``algo.obs_norm.enabled``).
+        buffer: the policy's training set, or None to build the method's own (:func:`_policy_buffer`).
+        weighted: with ``buffer=None``, build the weighted buffer rather than the FIFO one.
+    """
+
+    def __init__(self, cfg: DictConfig, run: RunContext, actor, normalizer, buffer=None, *, weighted: bool = False):
+        self.cfg, self.run = cfg, run
+        self.setup = ControllerSetup.from_config(cfg, run)
+        a = cfg.algo
+        policy_envs = None
+        if a.badmm.evaluate_policy:
+            policy_envs = [run.make_env(seed_offset=2001 + i, condition=i, **self.setup.env_extra)
+                           for i in range(self.setup.num_conditions)]
+        self.buffer = buffer if buffer is not None else _policy_buffer(cfg, self.setup.horizon, weighted)
+        use_norm = bool(a.obs_norm.enabled) if a.get("obs_norm") is not None else False
+        self.trainer = BADMMTrainer(settings_from_config(a), self.setup.trainer, self.setup.envs, actor, self.buffer,
+                                    policy_envs=policy_envs, deterministic_envs=self.setup.deterministic_envs,
+                                    normalizer=normalizer if use_norm else None, seed=int(cfg.seed))
+        self.history: list[GPSIterationLog] = []
+        self._writer: IterationWriter | None = None
+        self._imitation_file = None
+        self.switch: dict[str, Any] = {}
+
+    @property
+    def episodes_per_iteration(self) -> int:
+        return self.setup.num_conditions * int(self.cfg.algo.samples_per_condition)
+
+    def imitation_budget_left(self) -> bool:
+        """Whether one more imitation iteration fits in ``algo.max_imitation_fraction`` of the budget (episodes
+        and, when capped, env steps, counting a full-length episode each). The first iteration always runs."""
+        frac = self.cfg.algo.get("max_imitation_fraction")
+        if frac is None or not self.history:
+            return True
+        recorder = self.run.recorder
+        if recorder.episodes + self.episodes_per_iteration > frac * recorder.max_episodes:
+            return False
+        steps = self.episodes_per_iteration * self.setup.horizon
+        return not (recorder.max_env_steps and recorder.env_steps + steps > frac * recorder.max_env_steps)
+
+    def iterate(self, phase: str, *, imitate: bool = True) -> GPSIterationLog | None:
+        """One BADMM iteration, logged; None when the budget ran out during its rollouts."""
+        recorder = self.run.recorder
+        try:
+            entry = self.trainer.step(record=lambda td: recorder.record_episode(td, source="controller"),
+                                      stop=lambda: recorder.exhausted, imitate=imitate)
+        except NonFinitePolicyError:
+            path = Path(self.run.run_dir) / "checkpoints" / "fault.pt"
+            torch.save({"algo": self.cfg.algo.name, "state": self.state_dict()}, path)
+            log.error("non-finite policy action: checkpoint written to %s", path)
+            raise
+        if entry is None:
+            log.warning("%s: the budget ran out during iteration %d's rollouts", self.cfg.algo.name,
+                        self.trainer.iteration)
+            return None
+        self.history.append(entry)
+        self._write(entry, phase)
+        return entry
+
+    def cost_gap(self, entry: GPSIterationLog) -> float:
+        """|E_p[l] − E_p̂[l]| of the iteration's controller step, mean over conditions (Algorithm 1 line 10)."""
+        values = [abs(c.predicted_improvement) for c in entry.controllers.conditions
+                  if math.isfinite(c.predicted_improvement)]
+        return sum(values) / len(values) if values else math.inf
+
+    def _open(self) -> None:
+        run_dir = Path(self.run.run_dir)
+        (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+        self._writer = IterationWriter(run_dir, GPS_FIELDS, logger=self.run.logger, prefix=self.cfg.algo.name)
+        self._writer.__enter__()
+        self._imitation_file = (run_dir / "imitation.csv").open("w", newline="")
+        self._imitation = csv.DictWriter(self._imitation_file, fieldnames=IMITATION_FIELDS)
+        self._imitation.writeheader()
+
+    def close(self) -> None:
+        """Closes the logs and draws ``fig4.png`` and ``fig5.png``."""
+        if self._writer is not None:
+            self._writer.__exit__(None, None, None)
+            self._imitation_file.close()
+            self._writer = None
+        if self.history:
+            run_dir = Path(self.run.run_dir)
+            title = f"{self.cfg.algo.name} ({self.cfg.control.dynamics} dynamics), seed {self.cfg.seed}"
+            plot_fig4([e.controllers for e in self.history], run_dir / "fig4.png", title=title,
+                      policy=[(e.policy_return, e.policy_distance_m) for e in self.history])
+            plot_imitation(self.history, run_dir / "fig5.png", title=title)
+        self.run.summary.update({"gps_iterations": len(self.history), **self.switch})
+
+    def _write(self, entry: GPSIterationLog, phase: str) -> None:
+        if self._writer is None:
+            self._open()
+        recorder = self.run.recorder
+        row = controller_row(entry.controllers, recorder)
+        transitions, n_controller, n_policy = buffer_sources(self.buffer)
+        row.update({
+            "policy_return": entry.policy_return, "policy_distance_m": entry.policy_distance_m, "phase": phase,
+            "policy_fall_rate": entry.policy_fall_rate, "policy_kl": entry.policy_kl, "policy_std": entry.policy_std,
+            "nu_mean": entry.nu_mean, "lambda_norm": entry.lambda_norm,
+            "imitation_rmse": entry.imitation_rmse[-1] if entry.imitation_rmse else "",
+            "imitation_epochs": len(entry.imitation_rmse), "controller_cost_gap": self.cost_gap(entry),
+            "buffer_transitions": transitions, "buffer_controller_trajectories": n_controller,
+            "buffer_policy_trajectories": n_policy, "imitation_s": entry.imitation_s,
+        })
+        if entry.notes:
+            row["notes"] = " | ".join(filter(None, [row.get("notes", ""), *entry.notes]))
+        self._writer.write(entry.controllers, row)
+        for epoch, rmse in enumerate(entry.imitation_rmse, start=1):
+            self._imitation.writerow({"iteration": entry.iteration, "epoch": epoch, "rmse": rmse})
+        self._imitation_file.flush()
+
+    def state_dict(self) -> dict:
+        return {"badmm": self.trainer.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.trainer.load_state_dict(state["badmm"])
+
+
+def plot_imitation(history: list[GPSIterationLog], path: Path, title: str = "") -> Path:
+    """Figure 5 of one run: the imitation RMSE against the epoch, one line per iteration."""
+    import matplotlib.pyplot as plt
+
+    from wnepo.plots import save_figure
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    drawn = [e for e in history if e.imitation_rmse]
+    cmap = plt.get_cmap("viridis")
+    for j, e in enumerate(drawn):
+        ax.plot(range(1, len(e.imitation_rmse) + 1), e.imitation_rmse, "-", color=cmap(j / max(len(drawn) - 1, 1)),
+                label=f"iteration {e.iteration}" if j in (0, len(drawn) - 1) else None)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("imitation RMSE (normalised action units)")
+    ax.grid(alpha=0.3)
+    if drawn:
+        ax.legend(fontsize="small")
+    if title:
+        ax.set_title(title)
+    return save_figure(fig, path)
+
+
+class GPSAlgorithm(Algorithm):
+    """``algo=gps`` (``we_gps`` with the weighted buffer); see the module docstring."""
+
+    name = "gps"
+    weighted = False
+
+    @classmethod
+    def validate_config(cls, cfg: DictConfig) -> None:
+        validate_badmm_config(cfg)
+        if cls.weighted and cfg.buffer.get("kind") != "weighted":
+            raise _config_error(f"buffer.kind={cfg.buffer.get('kind')!r}: algo={cfg.algo.name} trains on the "
+                                f"weighted buffer; use buffer=weighted (or algo=gps for the FIFO buffer)")
+
+    def __init__(self, cfg: DictConfig, run: RunContext):
+        super().__init__(cfg, run)
+        self.actor, self.normalizer = build_actor(cfg, run)
+        self.guidance = Guidance(cfg, run, self.actor, self.normalizer, weighted=self.weighted)
+
+    def train(self) -> None:
+        recorder = self.run.recorder
+        max_iterations = self.cfg.algo.get("iterations")
+        try:
+            while not recorder.exhausted and (max_iterations is None or
+                                              self.guidance.trainer.iteration < max_iterations):
+                if self.guidance.iterate("imitation") is None:
+                    break
+        finally:
+            self.guidance.close()
+
+    def evaluation_policy(self, trial: int) -> tuple[Any, dict]:
+        return self.actor, {}
+
+    def state_dict(self) -> dict:
+        return {"actor": self.actor.state_dict(), **self.guidance.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.guidance.load_state_dict(state)
+
+
+class WEGPSAlgorithm(GPSAlgorithm):
+    """``algo=we_gps``: GPS whose policy trains on the weighted buffer."""
+
+    name = "we_gps"
+    weighted = True
+
+
+class GPSPPOAlgorithm(PPOAlgorithm):
+    """``algo=gps_ppo``: GPS until the controllers converge, then on-policy PPO from the imitated network."""
+
+    name = "gps_ppo"
+
+    @classmethod
+    def validate_config(cls, cfg: DictConfig) -> None:
+        validate_badmm_config(cfg)
+        validate_ppo_config(cfg)
+
+    def __init__(self, cfg: DictConfig, run: RunContext):
+        super().__init__(cfg, run)
+        self.guidance = Guidance(cfg, run, self.actor, self.normalizer)
+
+    def train(self) -> None:
+        recorder = self.run.recorder
+        try:
+            reason = None
+            while not recorder.exhausted:
+                if not self.guidance.imitation_budget_left():
+                    reason = "imitation budget"
+                    break
+                entry = self.guidance.iterate("imitation")
+                if entry is None:
+                    break
+                if entry.controllers.converged:
+                    reason = "converged"
+                    break
+        finally:
+            self.guidance.close()
+        if reason is not None:
+            self.guidance.switch = {"switch_episode": recorder.episodes, "switch_reason": reason,
+                                    "switch_iteration": self.guidance.trainer.iteration}
+            self.run.summary.update(self.guidance.switch)
+            super().train()
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), **self.guidance.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self.guidance.load_state_dict(state)

@@ -1,0 +1,134 @@
+"""``algo=wnepo``: Algorithm 1 of the paper, a two-phase framework (imitation, then practice).
+
+**Imitation phase** (Algorithm 1 lines 3–11). BADMM iterations of :mod:`wnepo.gps.trainer`: the
+linear-Gaussian controllers (one per fixed initial condition, ``control.dynamics=fitted`` or ``mujoco``) interact
+M times each and every step goes into the weighted buffer D (§3.1, ``buffer=weighted``: 600 trajectories ranked by
+Eq. 6) with ``("traj", "source") = 0``; the dynamics are fitted, each controller takes a KL-constrained step
+(Eq. 16) with the BADMM policy terms, and the network imitates the controllers (Eq. 25, Σ^π by Eq. 24) on the
+controller steps in D, with targets recomputed from the current controllers. After each iteration the switch
+test of line 10 compares the controller step's |E_p[l] − E_p̂[l]| (Laplace estimates, mean over conditions) with
+``algo.switch_tol``; the switch is one-way (latched). It also happens, at the latest, when the next iteration
+would take the imitation phase past ``algo.max_imitation_fraction`` of the budget (Algorithm 1's K), so that
+a run always practises. ``iterations.csv`` logs the gap (``controller_cost_gap``) beside the paper's prose
+criterion, the distance between policy and controllers (``policy_kl``, and the noise-free returns of both);
+``results.json`` records ``switch_episode``, ``switch_iteration`` and ``switch_reason``.
+
+**Practice phase** (lines 12–17). PPO as ``algo=we_ppo`` does it (:mod:`wnepo.algos.ppo_weighted`): the policy
+collects episodes into D (``("traj", "source") = 1``), mini-batches of contiguous sequences are drawn from D, θ is
+updated by ``ClipPPOLoss``. Every ``algo.practice.controller_every`` PPO updates the controllers run one more BADMM
+iteration without a policy step (M rollouts per condition into D, the dynamics fit, a controller step with the
+policy term, and λ's dual update of line 17), so D keeps receiving near-optimal trajectories (§4.2.2).
+
+**Controller steps in D under PPO.** Their stored ``action_log_prob`` is the controller's log p(u|x), the
+density they were drawn from, so the ratio π_θ/μ is a true importance ratio. By default
+(``algo.importance_weights=truncated``) it is capped at ``algo.max_importance_ratio`` (ρ̄ = 1) and clipping acts
+on π_θ/π_prox (the decoupled objective of :mod:`wnepo.algos.ppo_weighted`): a controller step much more likely
+under π_θ than under p cannot dominate the update, and one that π_θ would rarely take contributes in proportion
+to its ratio. ``algo.importance_weights=ratio`` uses PPO's plain clipped ratio instead.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDictBase
+
+from wnepo.algos.base import RunContext
+from wnepo.algos.gps import Guidance, validate_badmm_config
+from wnepo.algos.ilqg import _config_error, _is_int, _is_number
+from wnepo.algos.ppo_weighted import WEPPOAlgorithm, validate_we_ppo_config
+from wnepo.buffers import SOURCE_POLICY, TRAJ_SOURCE_KEY
+from wnepo.gps.trainer import BUFFER_KEYS
+
+
+def validate_wnepo_config(cfg: DictConfig) -> None:
+    """WE-PPO's, BADMM's and iLQG's checks, the switch and the practice keys; one line per failure."""
+    validate_badmm_config(cfg)
+    validate_we_ppo_config(cfg)
+    a = cfg.algo
+    if cfg.buffer.get("kind") != "weighted":
+        raise _config_error(f"buffer.kind={cfg.buffer.get('kind')!r}: algo=wnepo keeps its experiences in the weighted "
+                            f"buffer D; use buffer=weighted")
+    tol = a.get("switch_tol")
+    if not (_is_number(tol) and tol >= 0):
+        raise _config_error(f"algo.switch_tol={tol!r} must be a number >= 0 (cost units)")
+    every = (a.get("practice") or {}).get("controller_every")
+    if not (_is_int(every) and every >= 0):
+        raise _config_error(f"algo.practice.controller_every={every!r} must be an integer >= 0")
+
+
+class WNEPOAlgorithm(WEPPOAlgorithm):
+    """Algorithm 1; see the module docstring.
+
+    Attributes:
+        guidance: the controllers and the BADMM trainer (:class:`~wnepo.algos.gps.Guidance`), sharing D.
+        phase: ``"imitation"`` or ``"practice"`` (latched).
+    """
+
+    name = "wnepo"
+
+    @classmethod
+    def validate_config(cls, cfg: DictConfig) -> None:
+        validate_wnepo_config(cfg)
+
+    def __init__(self, cfg: DictConfig, run: RunContext):
+        super().__init__(cfg, run)
+        self.guidance = Guidance(cfg, run, self.actor, self.normalizer, buffer=self.buffer)
+        self.phase = "imitation"
+        self.practice_updates = 0
+
+    def train(self) -> None:
+        recorder = self.run.recorder
+        reason = None
+        try:
+            while not recorder.exhausted:
+                if not self.guidance.imitation_budget_left():
+                    reason = "imitation budget"
+                    break
+                entry = self.guidance.iterate("imitation")
+                if entry is None:
+                    break
+                if self.guidance.cost_gap(entry) <= float(self.cfg.algo.switch_tol):
+                    reason = "converged"
+                    break
+            if reason is not None:
+                self.switch_to_practice(reason)
+                super().train()
+        finally:
+            self.guidance.close()
+            self.run.summary.update(self.guidance.switch)
+            self.run.summary["practice_updates"] = self.practice_updates
+
+    def switch_to_practice(self, reason: str) -> None:
+        """Latches the practice phase and records where it began."""
+        if self.phase == "practice":
+            return
+        self.phase = "practice"
+        self.guidance.switch = {"switch_episode": self.run.recorder.episodes, "switch_reason": reason,
+                                "switch_iteration": self.guidance.trainer.iteration}
+
+    def _observe(self, batch: TensorDictBase) -> None:
+        flat = batch.reshape(-1)
+        flat.set(TRAJ_SOURCE_KEY, torch.full(flat.shape, SOURCE_POLICY, dtype=torch.int64))
+        self.buffer.extend(flat.select(*BUFFER_KEYS, strict=False))
+
+    def _after_iteration(self) -> None:
+        self.practice_updates += 1
+        every = int(self.cfg.algo.practice.controller_every)
+        if every and self.practice_updates % every == 0:
+            self.guidance.iterate("practice", imitate=False)
+
+    def evaluation_policy(self, trial: int) -> tuple[Any, dict]:
+        return self.actor, {}
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), **self.guidance.state_dict(), "phase": self.phase,
+                "practice_updates": self.practice_updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self.guidance.load_state_dict(state)
+        self.phase = str(state["phase"])
+        self.practice_updates = int(state["practice_updates"])
