@@ -2,7 +2,7 @@
 # Override anything on the command line, e.g. `wnepo-train env=walker_walk algo=random seed=3 budget.episodes=5`.
 defaults:
   - env: biped
-  - algo: ppo
+  - algo: wnepo
   - buffer: weighted
   - logger: csv
   - override hydra/launcher: local   # multirun (-m) runs jobs in parallel; also: ray, slurm
@@ -11,7 +11,7 @@ defaults:
 seed: 0
 device: cpu
 
-budget:               # the default is a short run (about 2 minutes of PPO on 2 cores); the paper: episodes=5000
+budget:               # the default is a short WNEPO run (a few minutes on 2 cores); the paper: episodes=5000
   episodes: 5000      # training episodes: every interaction with the simulator, controller rollouts included
   env_steps: 50000    # cap on training env steps (null: none); training stops at whichever budget runs out first
 

@@ -98,7 +98,8 @@ def test_forms_agree_without_multipliers_or_at_unit_weight():
     for form in TARGET_FORMS:
         assert torch.equal(policy_targets(mu_p, C, zero, nu, form=form), mu_p)
     one = torch.ones_like(nu)
-    torch.testing.assert_close(policy_targets(mu_p, C, lam, one, "derived"), policy_targets(mu_p, C, lam, one, "cbfinn"))
+    derived, cbfinn = (policy_targets(mu_p, C, lam, one, form) for form in TARGET_FORMS)
+    torch.testing.assert_close(derived, cbfinn)
 
 
 def test_targets_accept_a_sample_and_time_batch_and_float32():

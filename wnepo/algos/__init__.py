@@ -8,25 +8,24 @@ Example:
 
 from __future__ import annotations
 
-from wnepo.algos.base import Algorithm, EnvFactory, RunContext
-from wnepo.algos.baselines import RandomAlgorithm, ZeroAlgorithm, ZeroPolicy
-from wnepo.algos.gps import GPSAlgorithm, GPSPPOAlgorithm, WEGPSAlgorithm
-from wnepo.algos.ilqg import ILQGAlgorithm
-from wnepo.algos.ppo import PPOAlgorithm
-from wnepo.algos.ppo_weighted import WEPPOAlgorithm
-from wnepo.algos.wnepo import WNEPOAlgorithm
+import importlib
 
-ALGORITHMS: dict[str, type[Algorithm]] = {cls.name: cls for cls in (
-    ZeroAlgorithm,
-    RandomAlgorithm,
-    PPOAlgorithm,
-    WEPPOAlgorithm,
-    ILQGAlgorithm,
-    GPSAlgorithm,
-    WEGPSAlgorithm,
-    GPSPPOAlgorithm,
-    WNEPOAlgorithm,
-)}
+from wnepo.algos.base import Algorithm, EnvFactory, RunContext
+from wnepo.algos.baselines import ZeroPolicy
+
+#: ``algo.name`` -> ``"module:Class"``; classes are imported on first use, so that importing this package does
+#: not import every method (the guided methods' modules import the trajectory side from ``wnepo.algos.ilqg``).
+ALGORITHMS: dict[str, str] = {
+    "zero": "wnepo.algos.baselines:ZeroAlgorithm",
+    "random": "wnepo.algos.baselines:RandomAlgorithm",
+    "ppo": "wnepo.algos.ppo:PPOAlgorithm",
+    "we_ppo": "wnepo.algos.ppo_weighted:WEPPOAlgorithm",
+    "ilqg": "wnepo.algos.ilqg:ILQGAlgorithm",
+    "gps": "wnepo.algos.gps:GPSAlgorithm",
+    "we_gps": "wnepo.algos.gps:WEGPSAlgorithm",
+    "gps_ppo": "wnepo.algos.gps:GPSPPOAlgorithm",
+    "wnepo": "wnepo.algos.wnepo:WNEPOAlgorithm",
+}
 
 
 def algo_names() -> tuple[str, ...]:
@@ -36,9 +35,13 @@ def algo_names() -> tuple[str, ...]:
 def algorithm_class(name: str) -> type[Algorithm]:
     """The class registered under ``name``; a ValueError lists the valid names."""
     try:
-        return ALGORITHMS[name]
+        module, cls = ALGORITHMS[name].split(":")
     except KeyError:
         raise ValueError(f"algo.name={name!r} is unknown; valid: {', '.join(ALGORITHMS)}") from None
+    algorithm = getattr(importlib.import_module(module), cls)
+    if algorithm.name != name:
+        raise RuntimeError(f"{ALGORITHMS[name]} is registered as {name!r} but is named {algorithm.name!r}")
+    return algorithm
 
 
 __all__ = ["ALGORITHMS", "Algorithm", "EnvFactory", "RunContext", "ZeroPolicy", "algo_names",

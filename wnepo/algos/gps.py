@@ -24,6 +24,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -84,6 +85,52 @@ def validate_badmm_config(cfg: DictConfig) -> None:
     frac = cfg.algo.get("max_imitation_fraction")
     require(frac is None or (_is_number(frac) and 0 < frac <= 1),
             f"algo.max_imitation_fraction={frac!r} must be a number in (0, 1] or null")
+
+
+@dataclass
+class PhaseSwitch:
+    """Algorithm 1 line 10 as a one-way switch: the imitation phase ends at the first gap <= ``tol``.
+
+    Example:
+        >>> switch = PhaseSwitch(tol=0.5)
+        >>> [switch.observe(gap, k) for k, gap in enumerate([4.0, 0.7, 0.3, 9.0])]
+        [False, False, True, True]
+        >>> switch.iteration
+        2
+
+    Attributes:
+        tol: the threshold α (cost units), ``algo.switch_tol``.
+        switched: whether the switch has happened (it stays so).
+        iteration: the iteration whose gap switched it.
+    """
+
+    tol: float
+    switched: bool = False
+    iteration: int | None = None
+
+    def observe(self, gap: float, iteration: int) -> bool:
+        """Feeds |E_p[l] − E_p̂[l]| of ``iteration``; returns whether the practice phase has begun."""
+        if not self.switched and math.isfinite(gap) and abs(gap) <= self.tol:
+            self.switched, self.iteration = True, int(iteration)
+        return self.switched
+
+
+def fits_imitation_budget(used_episodes: int, used_steps: int, next_episodes: int, next_steps: int,
+                          max_episodes: int, max_steps: int | None, fraction: float | None) -> bool:
+    """Whether an iteration of ``next_episodes`` episodes (at most ``next_steps`` steps) keeps the imitation
+    phase within ``fraction`` of the budget (episodes, and env steps when they are capped); None: no cap.
+
+    Example:
+        >>> fits_imitation_budget(20, 8000, 20, 8000, 100, None, 0.5)
+        True
+        >>> fits_imitation_budget(40, 0, 20, 0, 100, None, 0.5)
+        False
+    """
+    if fraction is None:
+        return True
+    if used_episodes + next_episodes > fraction * max_episodes:
+        return False
+    return not (max_steps and used_steps + next_steps > fraction * max_steps)
 
 
 def _policy_buffer(cfg: DictConfig, horizon: int, weighted: bool):
@@ -152,14 +199,12 @@ class Guidance:
     def imitation_budget_left(self) -> bool:
         """Whether one more imitation iteration fits in ``algo.max_imitation_fraction`` of the budget (episodes
         and, when capped, env steps, counting a full-length episode each). The first iteration always runs."""
-        frac = self.cfg.algo.get("max_imitation_fraction")
-        if frac is None or not self.history:
+        if not self.history:
             return True
         recorder = self.run.recorder
-        if recorder.episodes + self.episodes_per_iteration > frac * recorder.max_episodes:
-            return False
-        steps = self.episodes_per_iteration * self.setup.horizon
-        return not (recorder.max_env_steps and recorder.env_steps + steps > frac * recorder.max_env_steps)
+        return fits_imitation_budget(recorder.episodes, recorder.env_steps, self.episodes_per_iteration,
+                                     self.episodes_per_iteration * self.setup.horizon, recorder.max_episodes,
+                                     recorder.max_env_steps, self.cfg.algo.get("max_imitation_fraction"))
 
     def iterate(self, phase: str, *, imitate: bool = True) -> GPSIterationLog | None:
         """One BADMM iteration, logged; None when the budget ran out during its rollouts."""

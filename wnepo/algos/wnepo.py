@@ -36,7 +36,7 @@ from omegaconf import DictConfig
 from tensordict import TensorDictBase
 
 from wnepo.algos.base import RunContext
-from wnepo.algos.gps import Guidance, validate_badmm_config
+from wnepo.algos.gps import Guidance, PhaseSwitch, validate_badmm_config
 from wnepo.algos.ilqg import _config_error, _is_int, _is_number
 from wnepo.algos.ppo_weighted import WEPPOAlgorithm, validate_we_ppo_config
 from wnepo.buffers import SOURCE_POLICY, TRAJ_SOURCE_KEY
@@ -76,6 +76,7 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
         self.guidance = Guidance(cfg, run, self.actor, self.normalizer, buffer=self.buffer)
+        self.switch = PhaseSwitch(float(cfg.algo.switch_tol))
         self.phase = "imitation"
         self.practice_updates = 0
 
@@ -90,7 +91,7 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
                 entry = self.guidance.iterate("imitation")
                 if entry is None:
                     break
-                if self.guidance.cost_gap(entry) <= float(self.cfg.algo.switch_tol):
+                if self.switch.observe(self.guidance.cost_gap(entry), entry.iteration):
                     reason = "converged"
                     break
             if reason is not None:
