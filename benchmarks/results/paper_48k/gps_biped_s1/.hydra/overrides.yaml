@@ -1,0 +1,5 @@
+- +experiment=paper
+- algo=gps
+- seed=1
+- budget.env_steps=48000
+- progress=False

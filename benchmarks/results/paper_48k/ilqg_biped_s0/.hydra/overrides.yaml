@@ -1,0 +1,5 @@
+- +experiment=paper
+- algo=ilqg
+- seed=0
+- budget.env_steps=48000
+- progress=False

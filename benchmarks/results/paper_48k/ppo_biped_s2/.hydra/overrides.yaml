@@ -1,0 +1,5 @@
+- +experiment=paper
+- algo=ppo
+- seed=2
+- budget.env_steps=48000
+- progress=False
