@@ -1,0 +1,6 @@
+- +experiment=paper
+- algo=gps
+- algo.badmm.target_form=cbfinn
+- budget.env_steps=48000
+- seed=0
+- progress=false

@@ -1,0 +1,7 @@
+- +experiment=paper
+- algo=we_gps
+- algo.badmm.target_form=cbfinn
+- buffer.capacity=20
+- budget.env_steps=48000
+- seed=0
+- progress=false

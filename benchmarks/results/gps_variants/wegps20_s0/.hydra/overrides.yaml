@@ -1,0 +1,6 @@
+- +experiment=paper
+- algo=we_gps
+- buffer.capacity=20
+- budget.env_steps=48000
+- seed=0
+- progress=false
