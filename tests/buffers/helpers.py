@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import torch
+from hypothesis import strategies as st
 from tensordict import TensorDict, TensorDictBase
 
 OBS_DIM = 3
@@ -47,6 +48,24 @@ def episode(
     if source is not None:
         data[("traj", "source")] = torch.full((length,), source)
     return TensorDict(data, [length])
+
+
+def draw_pieces(draw, total: int, make) -> list:
+    """Hypothesis draw of ``(data, rows, count)`` pieces covering ``total`` rows, each a whole ``make(count,
+    first_tag)`` TensorDict, a slice of a larger one, or its rows in reverse order (an index tensor)."""
+    pieces, covered, tag = [], 0, 0
+    while covered < total:
+        count = draw(st.integers(1, total - covered))
+        kind = draw(st.sampled_from(["whole", "slice", "index"]))
+        if kind == "whole":
+            pieces.append((make(count, tag), slice(None), count))
+        else:
+            data = make(count + 5, tag - 2)
+            rows = slice(2, 2 + count) if kind == "slice" else torch.arange(2, 2 + count).flip(0)
+            pieces.append((data, rows, count))
+        tag += 100
+        covered += count
+    return pieces
 
 
 @dataclass(frozen=True)

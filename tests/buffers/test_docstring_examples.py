@@ -7,7 +7,7 @@ import importlib
 
 import pytest
 
-MODULES = ["factory", "layout", "samplers", "score", "segments", "storage", "writer", "fifo", "keys"]
+MODULES = ["factory", "layout", "packing", "samplers", "score", "segments", "storage", "writer", "fifo", "keys"]
 
 
 @pytest.mark.parametrize("name", MODULES)

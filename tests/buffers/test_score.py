@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from tensordict import TensorDict
 
 from wnepo.buffers import TrajectoryScore
+from wnepo.buffers import score as score_module
 
 
 def trajectory(rewards, shape_t1: bool = True) -> TensorDict:
@@ -51,9 +52,17 @@ def test_gamma_edges_and_reward_shape():
 def test_vectorised_scores_equal_one_by_one(rewards, gamma):
     score = TrajectoryScore(alpha=(0.3, -0.7, 1.1), gamma=gamma)
     flat = torch.tensor([r for rs in rewards for r in rs]).unsqueeze(-1)
-    together = score.segment_scores(flat, torch.tensor([len(rs) for rs in rewards]))
+    lengths = [len(rs) for rs in rewards]
+    together = score.segment_scores(flat, torch.tensor(lengths))
     one_by_one = torch.tensor([score(trajectory(rs)) for rs in rewards], dtype=torch.float64)
     torch.testing.assert_close(together, one_by_one, rtol=1e-12, atol=1e-9)
+    from_pieces = torch.tensor(score.score_list(list(flat.split(lengths)), lengths), dtype=torch.float64)
+    torch.testing.assert_close(from_pieces, together, rtol=1e-12, atol=1e-9)
+    numpy_floats, score_module._NUMPY_FLOATS = score_module._NUMPY_FLOATS, ()  # the torch code
+    try:
+        torch.testing.assert_close(score.segment_scores(flat, torch.tensor(lengths)), together, rtol=1e-12, atol=1e-9)
+    finally:
+        score_module._NUMPY_FLOATS = numpy_floats
     for rs, value in zip(rewards, together.tolist(), strict=True):
         ret = sum(gamma**t * r for t, r in enumerate(rs))
         mean = sum(rs) / len(rs)

@@ -9,6 +9,8 @@ from tensordict import TensorDict
 
 from wnepo.buffers import TrajectoryStorage
 
+from .helpers import draw_pieces
+
 NUM_SLOTS = 64
 
 
@@ -34,20 +36,7 @@ def writes(draw):
     for stop in [*breaks, total]:
         runs.append((int(slots[start]), stop - start))
         start = stop
-    pieces, covered, tag = [], 0, 0
-    while covered < total:
-        count = draw(st.integers(1, total - covered))
-        kind = draw(st.sampled_from(["whole", "slice", "index"]))
-        if kind == "whole":
-            pieces.append((rows_data(count, tag), slice(None), count))
-        else:
-            data = rows_data(count + 5, tag - 2)
-            if kind == "slice":
-                pieces.append((data, slice(2, 2 + count), count))
-            else:
-                pieces.append((data, torch.arange(2, 2 + count).flip(0), count))
-        tag += 100
-        covered += count
+    pieces = draw_pieces(draw, total, rows_data)
     return slots, runs, pieces
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import heapq
 
+import numpy as np
 import torch
 
 from .segments import concat_ranges
@@ -26,6 +27,8 @@ class TrajectoryLayout:
       ``positions[offset[h] + t]`` and a slice is one vectorised gather. The table is append-only with
       twice ``num_slots`` entries; when its end is reached the live lists are packed to the front
       (an O(num_slots) int copy at most once every ``num_slots`` stored steps, so O(1) amortised).
+      It is one buffer seen as a NumPy array (written by :meth:`place`) and as a tensor (read by the
+      samplers).
     * **Handles** ``0 .. max_trajectories - 1`` index the per-trajectory arrays ``lengths``,
       ``offsets``, ``scores`` and ``traj_ids`` (a free handle has length 0). They are kept as Python
       lists, which ``insert`` and ``remove`` update in O(1), and mirrored into tensors for the
@@ -72,7 +75,7 @@ class TrajectoryLayout:
         self._free_by_end: dict[int, int] = {}  # end (exclusive) -> start
         self._free_heap: list[tuple[int, int]] = []  # (-length, start), stale entries skipped
         self._release(0, self.num_slots)
-        self._positions = torch.empty(2 * self.num_slots, dtype=torch.long)
+        self._new_positions()
         self._positions_end = 0
         self.num_trajectories = 0
         self.num_transitions = 0
@@ -120,6 +123,20 @@ class TrajectoryLayout:
     @property
     def free_slot_count(self) -> int:
         return self.num_slots - self.num_transitions
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        del state["_positions"]  # a view of _positions_np, rebuilt on unpickling
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._positions = torch.from_numpy(self._positions_np)
+
+    def _new_positions(self) -> None:
+        # One int64 buffer seen both as a NumPy array (cheap small writes) and as a tensor (gathers).
+        self._positions_np = np.empty(2 * self.num_slots, dtype=np.int64)
+        self._positions = torch.from_numpy(self._positions_np)
 
     def _release(self, start: int, length: int) -> None:
         """Returns a run of rows to the free space, merging it with free neighbours."""
@@ -194,9 +211,15 @@ class TrajectoryLayout:
             self._pack_positions()  # skips the handles being placed
         self._unplaced = []
         position = self._positions_end
-        for start, size in runs:
-            torch.arange(start, start + size, out=self._positions[position : position + size])
-            position += size
+        table = self._positions_np
+        if len(runs) <= 3:
+            for start, size in runs:
+                table[position : position + size] = np.arange(start, start + size)
+                position += size
+        else:  # many runs: concat_ranges in NumPy, a fixed number of operations
+            starts, sizes = np.array(runs).T
+            shift = starts - (sizes.cumsum() - sizes)
+            table[position : position + total] = shift.repeat(sizes) + np.arange(total)
         run_index, used = 0, 0  # how much of runs[run_index] earlier handles took
         position = self._positions_end
         for handle in handles:
@@ -356,7 +379,7 @@ class TrajectoryLayout:
         self._free_heap = [(-size, begin) for begin, size in self._free_by_start.items()]
         heapq.heapify(self._free_heap)
         positions = state["positions"]
-        self._positions = torch.empty(2 * self.num_slots, dtype=torch.long)
+        self._new_positions()
         self._positions[: positions.shape[0]] = positions
         self._positions_end = positions.shape[0]
         self.num_trajectories = sum(1 for length in self._length if length)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
@@ -14,6 +15,7 @@ from .segments import FinishedTrajectories
 
 DEFAULT_ALPHA = (0.4, 0.5, 0.1)
 DEFAULT_GAMMA = 0.99
+_NUMPY_FLOATS = (torch.float32, torch.float64)
 
 
 class TrajectoryScore:
@@ -84,6 +86,8 @@ class TrajectoryScore:
     def segment_scores(self, rewards: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         """Scores several trajectories laid end to end, without a Python loop.
 
+        On the CPU (float32/float64 rewards) the sums run in NumPy, otherwise in torch; both are float64.
+
         Args:
             rewards: ``[N]`` or ``[N, 1]`` step rewards of ``K`` trajectories concatenated in order.
             lengths: int64 ``[K]`` trajectory lengths (each >= 1), summing to ``N``.
@@ -94,6 +98,11 @@ class TrajectoryScore:
         count = rewards.shape[0]
         if rewards.numel() != count:
             raise ValueError(f"expected one reward per step, got reward shape {tuple(rewards.shape)}")
+        if rewards.device.type == "cpu" and rewards.dtype in _NUMPY_FLOATS and lengths.device.type == "cpu":
+            steps = lengths.tolist()
+            if steps and min(steps) >= 1:
+                scores = self._numpy_scores(rewards.detach().reshape(count).numpy().astype(np.float64), steps)
+                return torch.tensor(scores, dtype=torch.float64)
         rewards = rewards.reshape(count).double()
         lengths = lengths.long()
         num = lengths.shape[0]
@@ -107,6 +116,49 @@ class TrajectoryScore:
         var = torch.zeros(num, dtype=torch.float64).index_add_(0, segment, centred * centred) / steps
         a_return, a_var, a_length = self.alpha
         return a_return * sums[:, 0] + a_var * var + a_length * steps
+
+    def score_list(self, rewards: torch.Tensor | list[torch.Tensor], lengths: list[int]) -> list[float]:
+        """:meth:`segment_scores` with the lengths and the scores as Python lists (what the writer uses).
+
+        ``rewards`` may also be given as consecutive pieces (a list of ``[n_i]`` or ``[n_i, 1]`` tensors).
+        """
+        parts = [rewards] if isinstance(rewards, torch.Tensor) else rewards
+        if all(part.is_cpu and part.dtype in _NUMPY_FLOATS for part in parts) and lengths and min(lengths) >= 1:
+            arrays = []
+            for part in parts:
+                if part.numel() != part.shape[0]:
+                    raise ValueError(f"expected one reward per step, got reward shape {tuple(part.shape)}")
+                arrays.append((part.detach() if part.requires_grad else part).numpy().reshape(-1))
+            if len(arrays) == 1:
+                return self._numpy_scores(arrays[0].astype(np.float64), lengths)
+            return self._numpy_scores(np.concatenate(arrays, dtype=np.float64), lengths)
+        rewards = parts[0] if len(parts) == 1 else torch.cat(parts)
+        return self.segment_scores(rewards, torch.tensor(lengths, dtype=torch.long)).tolist()
+
+    def _numpy_scores(self, rewards: np.ndarray, lengths: list[int]) -> list[float]:
+        # The same sums as the torch code above, in NumPy (float64 ``rewards``): about 1 µs less per
+        # operation than torch on small arrays.
+        counts = np.array(lengths)
+        firsts = counts.cumsum() - counts
+        table = self._discounts(max(lengths))
+        discounts = table[: lengths[0]] if len(lengths) == 1 else np.concatenate([table[:n] for n in lengths])
+        returns = np.add.reduceat(discounts * rewards, firsts).tolist()
+        centred = rewards - (np.add.reduceat(rewards, firsts) / counts).repeat(counts)  # two-pass variance
+        variances = np.add.reduceat(centred * centred, firsts).tolist()
+        a_return, a_var, a_length = self.alpha
+        return [
+            a_return * ret + a_var * (var / length) + a_length * length
+            for ret, var, length in zip(returns, variances, lengths, strict=True)
+        ]
+
+    def _discounts(self, length: int) -> np.ndarray:
+        """``gamma ** t`` for ``t < length`` (float64), cached."""
+        cached = getattr(self, "_discount_table", None)
+        if cached is None or cached[0] != self.gamma or cached[1].shape[0] < length:
+            size = max(length, 2 * (0 if cached is None else cached[1].shape[0]), 64)
+            cached = (self.gamma, np.power(self.gamma, np.arange(size, dtype=np.float64)))
+            self._discount_table = cached
+        return cached[1]
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(alpha={self.alpha}, gamma={self.gamma}, reward_key={self.reward_key!r})"
@@ -126,3 +178,11 @@ def score_trajectories(score, finished: FinishedTrajectories) -> torch.Tensor:
     starts = (torch.cumsum(finished.lengths, 0) - finished.lengths).tolist()
     values = [float(score(steps[s : s + n])) for s, n in zip(starts, finished.lengths.tolist(), strict=True)]
     return torch.tensor(values, dtype=torch.float64)
+
+
+def trajectory_score_list(score, finished: FinishedTrajectories) -> list[float]:
+    """:func:`score_trajectories` as a list of floats (the fast path of :class:`TrajectoryScore`)."""
+    score_list = getattr(score, "score_list", None)
+    if score_list is not None:
+        return score_list(finished.entry_parts(getattr(score, "reward_key", REWARD_KEY)), finished.length_list)
+    return score_trajectories(score, finished).tolist()

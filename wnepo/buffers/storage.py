@@ -1,14 +1,31 @@
-"""Preallocated 1-D tensor storages that know which rows hold which trajectory."""
+"""Preallocated 1-D tensor storages that know which rows hold which trajectory.
+
+What is stored where (``R`` storage rows, see :func:`storage_bounds`):
+
+* ``storage.layout`` (:class:`~wnepo.buffers.layout.TrajectoryLayout`): which rows hold which
+  trajectory, in time order, with its score and buffer id.
+* ``storage._storage``: a ``[R]`` TensorDict with every entry of the stored steps (the incoming data's
+  entries plus ``("traj", "score")``, ``("traj", "id")`` and ``"index"``), read by the samplers,
+  ``trajectories()``, ``state_dict`` and ``dumps`` as usual.
+* In :class:`TrajectoryStorage` (in memory) the entries of one dtype are packed
+  (:mod:`wnepo.buffers.packing`): they share one ``[R, width]`` tensor per dtype
+  (``storage.packed_rows``), each entry of per-step shape ``S`` taking ``prod(S)`` consecutive
+  columns, and the TensorDict's entries are strided views of those columns (``("traj", "score")``,
+  ``("traj", "id")`` and ``"index"`` stay separate ``[R]`` tensors). A write is then one copy per
+  dtype and run of rows. :class:`TrajectoryMemmapStorage` keeps one memory-mapped file per entry.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage
 
 from .layout import TrajectoryLayout
+from .packing import UNPACKED_KEYS, RowPacking
+from .segments import Columns, rows_of
 
 DEFAULT_MAX_TRAJECTORY_LENGTH = 1000
 _LAYOUT_FILE = "trajectory_layout.pt"
@@ -76,6 +93,18 @@ def _copy_jobs(runs: list[tuple[int, int, slice]], pieces: list) -> list[tuple[i
     return jobs
 
 
+def _entries(data) -> dict:
+    return data.entries if isinstance(data, Columns) else dict(data.items(include_nested=True, leaves_only=True))
+
+
+def _whole(rows, groups: dict) -> bool:
+    """Whether source rows ``rows`` are all the rows of the packed piece ``groups``, in order."""
+    if not isinstance(rows, slice) or rows.step not in (None, 1):
+        return False
+    size = next(iter(groups.values())).shape[0]
+    return rows.start in (None, 0) and (rows.stop is None or rows.stop == size)
+
+
 def _covers(rows, piece) -> bool:
     """Whether the source rows ``rows`` of a copy job are all the rows of the piece's tensordict, in order."""
     if not isinstance(rows, slice) or rows.step not in (None, 1):
@@ -101,7 +130,14 @@ class _TrajectoryStorageMixin:
         self.layout = TrajectoryLayout(max_trajectories, num_slots)
         self.max_trajectory_length = longest
         self.max_transitions = max_transitions
+        self.packing: RowPacking | None = None  # set when the entries are packed (TrajectoryStorage)
+        self.packed_rows: dict[torch.dtype, torch.Tensor] | None = None
+        self._packed_storage = None
+        self._accepted_packing: RowPacking | None = None
         return num_slots
+
+    def _repack(self) -> None:
+        """Restores the packed layout after a load replaced the storage's TensorDict (no-op here)."""
 
     def write_rows(self, slots: torch.Tensor, runs: list[tuple[int, int]], pieces: list, extra: dict) -> None:
         """Writes rows into storage rows ``slots`` without building an intermediate TensorDict.
@@ -111,7 +147,8 @@ class _TrajectoryStorageMixin:
         Args:
             slots: int64 ``[M]`` storage rows.
             runs: the same rows as ``(start, length)`` runs of consecutive rows.
-            pieces: ``(tensordict, rows, count)`` triples (``rows`` a slice or an index tensor) whose
+            pieces: ``(steps, rows, count)`` triples (``steps`` a TensorDict or
+                :class:`~wnepo.buffers.segments.Columns`, ``rows`` a slice or an index tensor) whose
                 selected rows, laid end to end, are the ``M`` rows to write.
             extra: entries not taken from the pieces (e.g. ``("traj", "score")``), each ``[M, ...]``.
 
@@ -119,12 +156,12 @@ class _TrajectoryStorageMixin:
         ``set`` (which creates the storage, or raises on a mismatch).
         """
         leaves = self._leaves() if self.initialized else None
-        columns = [(dict(data.items(include_nested=True, leaves_only=True)), rows) for data, rows, _ in pieces]
+        columns = [(_entries(data), rows) for data, rows, _ in pieces]
         keys = set(extra)
         for entries, _ in columns:
             keys.update(entries)
         if leaves is None or keys != leaves.keys():
-            parts = [data[rows] for data, rows, _ in pieces]
+            parts = [rows_of(data, rows) for data, rows, _ in pieces]
             merged = parts[0].clone() if len(parts) == 1 else torch.cat(parts)
             for key, value in extra.items():
                 merged.set(key, value)
@@ -179,8 +216,115 @@ class _TrajectoryStorageMixin:
         cache = getattr(self, "_leaf_cache", None)
         if cache is None or cache[0] is not self._storage:
             leaves = dict(self._storage.items(include_nested=True, leaves_only=True))
-            self._leaf_cache = cache = (self._storage, leaves)
+            packing = getattr(self, "packing", None)
+            packed = (
+                packing is not None
+                and self._storage is self._packed_storage
+                and leaves.keys() == packing.keys() | UNPACKED_KEYS
+            )
+            self._leaf_cache = cache = (self._storage, leaves, packed)
         return cache[1]
+
+    def accepts_packed(self, packing: RowPacking) -> bool:
+        """Whether rows packed by ``packing`` can be written with :meth:`write_packed`."""
+        if getattr(self, "packing", None) is None or not self.initialized:
+            return False
+        self._leaves()
+        if not self._leaf_cache[2]:
+            return False
+        if packing is self._accepted_packing:
+            return True
+        if packing == self.packing:
+            self._accepted_packing = packing
+            return True
+        return False
+
+    def write_packed(
+        self, slots: torch.Tensor, runs: list[tuple[int, int]], pieces: list, extra: dict
+    ) -> None:
+        """:meth:`write_rows` for packed pieces: one copy per dtype (not per entry) and run of rows.
+
+        Args:
+            slots, runs, extra: as in :meth:`write_rows` (``extra`` holds exactly the unpacked entries).
+            pieces: ``(rows of the piece, rows, count)`` with the piece's rows packed by
+                :attr:`packing` (``{dtype: [n, width]}``), checked by :meth:`accepts_packed`.
+        """
+        leaves = self._leaves()
+        packed = self.packed_rows
+        if len(runs) > 3 + slots.shape[0] // 500:
+            # Rows scattered over many runs: one index_copy_ per dtype and piece beats many small copies.
+            device = None if self._packed_device.type == "cpu" else self._packed_device
+            if device is not None:
+                slots = slots.to(device)
+            position = 0
+            wide = self.packing.wide
+            for groups, rows, count in pieces:
+                targets = slots if count == slots.shape[0] else slots[position : position + count]
+                position += count
+                whole = _whole(rows, groups)
+                for dtype, destination in packed.items():
+                    source = groups[dtype] if whole else groups[dtype][rows]
+                    if device is not None:
+                        source = source.to(device)
+                    if wide[dtype] is not None and source.is_contiguous():
+                        # The same bytes as fewer, larger elements: index_copy_ goes element by element.
+                        destination, source = self._wide_rows[dtype], source.view(wide[dtype])
+                    destination.index_copy_(0, targets, source)
+            for key, value in extra.items():
+                destination = leaves[key]
+                destination.index_copy_(0, slots, _on(value, destination))
+        else:
+            position, located = 0, []
+            for start, count in runs:
+                located.append((position, count, slice(start, start + count)))
+                position += count
+            jobs = [
+                (piece, None if _whole(rows, pieces[piece][0]) else rows, target)
+                for piece, rows, target in _copy_jobs(located, pieces)
+            ]
+            for dtype, destination in packed.items():
+                sources = [groups[dtype] for groups, _, _ in pieces]
+                for piece, rows, target in jobs:
+                    destination[target] = sources[piece] if rows is None else sources[piece][rows]
+            self._write_extra(leaves, located, extra)
+        self._bump_mutation_revision()
+
+    def _write_extra(self, leaves: dict, located: list, extra: dict) -> None:
+        if len(located) == 1:
+            target = located[0][2]
+            for key, value in extra.items():
+                destination = leaves[key]
+                destination[target] = _on(value, destination)
+            return
+        for key, value in extra.items():
+            destination = leaves[key]
+            column = _on(value, destination)
+            for first, count, target in located:
+                destination[target] = column[first : first + count]
+
+    def _pack_storage(self, copy: bool) -> None:
+        """Replaces the storage's TensorDict by one whose entries are views of per-dtype packed rows."""
+        data = self._storage
+        leaves = dict(data.items(include_nested=True, leaves_only=True))
+        packing = RowPacking.of({key: value for key, value in leaves.items() if key not in UNPACKED_KEYS})
+        devices = {value.device for value in leaves.values() if isinstance(value, torch.Tensor)}
+        if packing is None or not packing.fields or len(devices) != 1:
+            return  # non-tensor entries, or nothing to pack: keep the plain layout
+        self._packed_device = devices.pop()
+        rows = packing.allocate(data.shape[0], self._packed_device)
+        entries = packing.unpack(rows)
+        if copy:
+            for key, view in entries.items():
+                view.copy_(leaves[key])
+        entries = {key: entries[key] if key in entries else value for key, value in leaves.items()}  # same order
+        packed = TensorDict(entries, batch_size=data.batch_size, device=data.device)
+        self._storage = self._packed_storage = packed
+        self.packing, self.packed_rows = packing, rows
+        self._wide_rows = {
+            dtype: value.view(packing.wide[dtype]) for dtype, value in rows.items() if packing.wide[dtype] is not None
+        }
+        self._accepted_packing = None
+        self._leaf_cache = None
 
     def get(self, index):
         if not self.initialized:
@@ -213,6 +357,8 @@ class _TrajectoryStorageMixin:
 
     def load_state_dict(self, state_dict: dict) -> None:
         super().load_state_dict({key: value for key, value in state_dict.items() if key != "layout"})
+        self._leaf_cache = None
+        self._repack()
         self.layout.load_state_dict(state_dict["layout"])
         self.sync_length()
 
@@ -228,6 +374,8 @@ class _TrajectoryStorageMixin:
     def loads(self, path) -> None:
         path = Path(path)
         super().loads(path)
+        self._leaf_cache = None
+        self._repack()
         self.layout.load_state_dict(torch.load(path / _LAYOUT_FILE, weights_only=True))
         self.sync_length()
 
@@ -249,6 +397,13 @@ class TrajectoryStorage(_TrajectoryStorageMixin, LazyTensorStorage):
     Holds at most ``max_trajectories`` trajectories in ``num_slots`` rows (see :func:`storage_bounds`):
     ``max_transitions`` rows when given, else ``max_trajectories * max_trajectory_length``. The rows are
     allocated with ``torch.empty`` on the first write, so untouched rows cost no physical memory.
+
+    The entries are packed by dtype (see the module docstring): ``packing`` (a
+    :class:`~wnepo.buffers.packing.RowPacking`) says which columns of ``packed_rows[dtype]``
+    (``[num_slots, width]``) hold each entry, and ``storage._storage`` is a TensorDict of views of
+    those columns (plus the unpacked ``("traj", "score")``, ``("traj", "id")`` and ``"index"``), so
+    everything that reads the TensorDict works unchanged. A load that replaces the TensorDict packs it
+    again. Data with non-tensor entries stay unpacked (``packing is None``).
 
     Args:
         max_trajectories: most trajectories stored at once (the buffer's ``capacity``).
@@ -275,6 +430,14 @@ class TrajectoryStorage(_TrajectoryStorageMixin, LazyTensorStorage):
     ) -> None:
         num_slots = self._setup_layout(max_trajectories, max_transitions, max_trajectory_length)
         super().__init__(num_slots, device=device)
+
+    def _init(self, data) -> None:
+        super()._init(data)
+        self._pack_storage(copy=False)
+
+    def _repack(self) -> None:
+        if self.initialized and self._storage is not None and self._storage is not self._packed_storage:
+            self._pack_storage(copy=True)
 
 
 class TrajectoryMemmapStorage(_TrajectoryStorageMixin, LazyMemmapStorage):

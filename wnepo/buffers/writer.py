@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import heapq
 import json
+import math
 import warnings
 from collections.abc import Callable
 from multiprocessing.context import get_spawning_popen
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
@@ -25,17 +27,29 @@ from .keys import (
     TRUNCATED_KEY,
 )
 from .layout import TrajectoryLayout
-from .score import TrajectoryScore, score_trajectories
+from .packing import PackedSteps, RowPacking, batch_signature, packed_rows
+from .score import TrajectoryScore, trajectory_score_list
 from .segments import (
+    Columns,
     FinishedTrajectories,
     PendingTrajectories,
     cut_segments,
     require_flat_batch,
     update_pending,
-    without_index,
 )
 
 ScoreFn = Callable[[TensorDictBase], float]
+
+
+_UNKNOWN = object()
+
+
+def _fits_packing(prefix: Columns | None, packing: RowPacking) -> bool:
+    if prefix is None:
+        return True
+    if isinstance(prefix, PackedSteps) and (prefix.packing is packing or prefix.packing == packing):
+        return True
+    return RowPacking.of(prefix.entries) == packing
 
 
 class NonFiniteTrajectoryWarning(UserWarning):
@@ -69,9 +83,10 @@ class TrajectoryScoreWriter(Writer):
     ``extend(data)`` takes flat ``[N]`` batches as TorchRL collectors produce them. Trajectories end at
     a step whose ``("next", "done")`` (or ``("next", "truncated")``) is set; when
     ``("collector", "traj_ids")`` is present, steps are grouped by it, so several environments may be
-    interleaved. A trajectory not finished at the end of a batch is held by the writer (a copy) and
-    completed by later batches; it is offered to the buffer only when it ends, and is then never split
-    nor partially evicted.
+    interleaved. A trajectory not finished at the end of a batch is held by the writer (a copy, packed
+    like the storage's rows when the storage is packed: :class:`~wnepo.buffers.packing.PackedSteps`)
+    and completed by later batches; it is offered to the buffer only when it ends, and is then never
+    split nor partially evicted.
 
     Admission of a finished trajectory with score ``W`` (trajectories are offered in the order in
     which they end; each gets the next ``("traj", "id")``):
@@ -88,11 +103,15 @@ class TrajectoryScoreWriter(Writer):
     Bookkeeping per offered trajectory is O(log n) in the number of stored trajectories: a min-heap of
     ``(score, id)`` for the ranking, and the run allocator of
     :class:`~wnepo.buffers.layout.TrajectoryLayout` (Python work, no per-transition loop). The
-    trajectories admitted by one ``extend`` get their rows in one allocation and are written entry by
-    entry with one slice copy per run of consecutive rows (see ``TrajectoryStorage.write_rows``). The
-    score is computed by
-    ``score(trajectory)``; when the score object has a ``segment_scores(rewards, lengths)`` method (as
-    :class:`TrajectoryScore` has), all trajectories of a batch are scored in one vectorised call.
+    trajectories admitted by one ``extend`` get their rows in one allocation. When the storage is
+    packed (the in-memory :class:`~wnepo.buffers.TrajectoryStorage`) and the batch has the stored
+    entries, the batch is packed once (one ``torch.column_stack`` per dtype) and the rows are written
+    with one copy per dtype and run of consecutive rows (``TrajectoryStorage.write_packed``);
+    otherwise (memory-mapped storage, the first write, or entries that differ from the stored ones)
+    entry by entry (``TrajectoryStorage.write_rows``). The score is computed by ``score(trajectory)``;
+    when the score object has a ``score_list(rewards, lengths)`` or ``segment_scores(rewards,
+    lengths)`` method (as :class:`TrajectoryScore` has), all trajectories of a batch are scored in one
+    vectorised call.
 
     Each stored step gets ``("traj", "score")`` (float32), ``("traj", "id")`` (int64) and ``"index"``
     (its storage row). ``extend`` returns, for every input row, the storage row it went to, or -1
@@ -146,6 +165,7 @@ class TrajectoryScoreWriter(Writer):
         track_trajectories(self, score, reward_key, done_key, truncated_key, traj_key)
         self._write_count = 0
         self._heap: list[tuple[float, int, int, int]] | None = []
+        self._packings: dict[tuple, RowPacking | None] = {}  # batch signature -> its packing
 
     def register_storage(self, storage) -> None:
         if not isinstance(getattr(storage, "layout", None), TrajectoryLayout):
@@ -180,24 +200,48 @@ class TrajectoryScoreWriter(Writer):
         return int(self.extend(data.unsqueeze(0))[0])
 
     def extend(self, data: TensorDictBase) -> torch.Tensor:
-        require_flat_batch(data, self.reward_key, self.done_key)
-        rewards = data.get(self.reward_key)
+        if not isinstance(data, TensorDictBase) or data.ndim != 1:
+            require_flat_batch(data, self.reward_key, self.done_key)
+        # The leaves, without the "index" a TensorDictReplayBuffer may have written into reused data.
+        steps = Columns.of(data, skip=INDEX_KEY)
+        rewards = steps.get(self.reward_key)
+        if rewards is None or steps.get(self.done_key) is None:
+            require_flat_batch(data, self.reward_key, self.done_key)
+            rewards = data.get(self.reward_key)
         if rewards.numel() != rewards.shape[0]:
             raise ValueError(f"expected one reward per step in {self.reward_key!r}, got {tuple(rewards.shape)}")
-        data = without_index(data)
-        segments = cut_segments(data, self.end_keys, self.traj_key)
+        segments = cut_segments(steps, self.end_keys, self.traj_key)
         # Everything that can raise runs before the first change to the buffer.
         ending = self._plan(segments)
-        finished = FinishedTrajectories(data, segments, ending, self.pending) if ending else None
+        packing = self._packing_for(steps)
+        if packing is not None:
+            steps = PackedSteps.pack(packing, steps)
+        finished = FinishedTrajectories(steps, segments, ending, self.pending) if ending else None
         if finished is not None:
+            if packing is not None and not all(_fits_packing(prefix, packing) for prefix in finished.prefixes):
+                packing = None  # a prefix held with other entries: write entry by entry
             scores, rejected = self._evaluate(finished)
-        update_pending(data, segments, self.pending)
-        index = torch.full((data.shape[0],), -1, dtype=torch.long)
+        update_pending(steps, segments, self.pending)
+        index = np.full(steps.length, -1, dtype=np.int64)
         if finished is not None:
             admitted, ids = self._admit(finished.length_list, scores, rejected)
             if admitted:
-                self._write(finished, scores, ids, admitted, index)
-        return index
+                self._write(finished, scores, ids, admitted, index, packing)
+        return torch.from_numpy(index)
+
+    def _packing_for(self, steps: Columns) -> RowPacking | None:
+        """The packing of the batch when the storage takes packed writes of it, else ``None``."""
+        storage = self._storage
+        if storage.packing is None:
+            return None
+        signature = batch_signature(steps.entries)
+        packing = self._packings.get(signature, _UNKNOWN) if signature is not None else None
+        if packing is _UNKNOWN:
+            if len(self._packings) >= 16:
+                self._packings.clear()
+            same_device = len(signature[2]) == 1
+            packing = self._packings[signature] = RowPacking.of(steps.entries) if same_device else None
+        return packing if packing is not None and storage.accepts_packed(packing) else None
 
     def _plan(self, segments) -> list[int]:
         """Validates lengths (before any change) and lists the segments that finish a trajectory."""
@@ -214,21 +258,27 @@ class TrajectoryScoreWriter(Writer):
                 )
             if segments.complete[k]:
                 finished.append(k)
-        # Offer trajectories in the order in which they end.
-        finished.sort(key=lambda k: int(segments.last_rows[k]))
+        if segments.order is not None:  # offer trajectories in the order in which they end
+            finished.sort(key=lambda k: int(segments.last_rows[k]))
         return finished
 
     def _evaluate(self, finished: FinishedTrajectories) -> tuple[list[float], list[bool]]:
         """Scores the finished trajectories and flags those with a non-finite reward or score."""
-        rewards = finished.entry(self.reward_key).reshape(-1)
-        scores = score_trajectories(self.score, finished)
-        finite = torch.isfinite(scores)
-        if not bool(torch.isfinite(rewards).all()):
-            lengths = finished.lengths
-            segment = torch.repeat_interleave(torch.arange(lengths.shape[0]), lengths, output_size=rewards.shape[0])
-            bad_steps = (~torch.isfinite(rewards)).double()
-            finite &= torch.zeros(lengths.shape[0], dtype=torch.float64).index_add_(0, segment, bad_steps) == 0
-        return scores.tolist(), (~finite).tolist()
+        scores = trajectory_score_list(self.score, finished)
+        rejected = [not math.isfinite(score) for score in scores]
+        eq6 = type(self.score) is TrajectoryScore and self.score.reward_key == self.reward_key
+        if not eq6:  # Eq. 6 is NaN whenever a reward is, so only other scores need the reward check
+            rewards = finished.entry(self.reward_key).reshape(-1)
+            if not bool(torch.isfinite(rewards).all()):
+                lengths = finished.lengths
+                segment = torch.repeat_interleave(
+                    torch.arange(lengths.shape[0]), lengths, output_size=rewards.shape[0]
+                )
+                bad_steps = torch.zeros(lengths.shape[0], dtype=torch.float64).index_add_(
+                    0, segment, (~torch.isfinite(rewards)).double()
+                )
+                rejected = [bad or bool(count) for bad, count in zip(rejected, bad_steps.tolist(), strict=True)]
+        return scores, rejected
 
     def _admit(self, lengths: list[int], scores: list[float], rejected: list[bool]) -> tuple[dict[int, int], list[int]]:
         """Runs the admission rules in order; returns {handle: trajectory} of those to write, and the ids."""
@@ -248,14 +298,18 @@ class TrajectoryScoreWriter(Writer):
             traj_id = self._next_trajectory_id
             self._next_trajectory_id += 1
             ids[k] = traj_id
-            victims, freed_slots = [], 0
-            while not layout.fits(length, len(victims), freed_slots):
+            victims = []
+            # layout.fits, inlined: room for one more trajectory and for its steps, once the victims go
+            spare_handles = layout.max_trajectories - layout.num_trajectories
+            spare_slots = layout.num_slots - layout.num_transitions - length
+            while spare_handles < 1 or spare_slots < 0:
                 if not heap or heap[0][:2] > (score, traj_id):
                     break
                 victim = heapq.heappop(heap)
                 victims.append(victim)
-                freed_slots += victim[3]
-            if not layout.fits(length, len(victims), freed_slots):
+                spare_handles += 1
+                spare_slots += victim[3]
+            if spare_handles < 1 or spare_slots < 0:
                 for victim in victims:
                     heapq.heappush(heap, victim)
                 continue
@@ -267,29 +321,32 @@ class TrajectoryScoreWriter(Writer):
             admitted[handle] = k
         return admitted, ids
 
-    def _write(self, finished, scores, ids, admitted, index) -> None:
-        order = self.layout.place()  # booking order is batch order, so rows stay contiguous
+    def _write(self, finished, scores, ids, admitted, index, packing) -> None:
+        layout = self.layout
+        order = layout.place()  # booking order is batch order, so rows stay contiguous
         chosen = [admitted[handle] for handle in order]
-        slots = self.layout.slots_of(order)
-        total = slots.shape[0]
-        lengths = finished.lengths[chosen] if len(chosen) < len(finished) else finished.lengths
+        slots = layout.slots_of(order)
+        runs = layout.runs_of(order)
+        lengths = [finished.length_list[k] for k in chosen]
         extra = {
-            TRAJ_SCORE_KEY: torch.repeat_interleave(
-                torch.tensor([scores[k] for k in chosen], dtype=torch.float32), lengths, output_size=total
-            ),
-            TRAJ_ID_KEY: torch.repeat_interleave(torch.tensor([ids[k] for k in chosen]), lengths, output_size=total),
+            TRAJ_SCORE_KEY: torch.from_numpy(np.array([scores[k] for k in chosen], np.float32).repeat(lengths)),
+            TRAJ_ID_KEY: torch.from_numpy(np.array([ids[k] for k in chosen], np.int64).repeat(lengths)),
             INDEX_KEY: slots,
         }
         pieces = finished.pieces(chosen)
         storage = self._storage
-        storage.write_rows(slots, self.layout.runs_of(order), pieces, extra)
-        storage._set_last_cursor(int(slots[-1]))
+        if packing is None:
+            storage.write_rows(slots, runs, pieces, extra)
+        else:
+            packed = [(packed_rows(steps, packing), rows, count) for steps, rows, count in pieces]
+            storage.write_packed(slots, runs, packed, extra)
+        storage._set_last_cursor(runs[-1][0] + runs[-1][1] - 1)
         storage.sync_length()
-        self._write_count += total
-        start = 0
+        self._write_count += slots.shape[0]
+        start, rows_of_slots = 0, slots.numpy()
         for data, rows, count in pieces:
             if data is finished.data:
-                index[rows] = slots[start : start + count]
+                index[rows if isinstance(rows, slice) else rows.numpy()] = rows_of_slots[start : start + count]
             start += count
         for entity in storage._attached_entities_iter():
             entity.mark_update(slots)
