@@ -136,10 +136,12 @@ def test_wnepo_practice_draws_from_a_buffer_of_controller_and_policy_trajectorie
     monkeypatch.setattr(algo.buffer, "sample", spy)
     algo.train()
     assert algo.phase == "practice" and algo.run.summary["switch_episode"] == 4
+    assert algo.run.summary["switch_iteration"] == 0
     assert algo.run.summary["switch_reason"] == "converged" and algo.practice_updates >= 1
     assert seen, "the practice phase never sampled the buffer"
-    (transitions, n_controller, n_policy), _ = seen[-1]
-    assert n_controller >= 4 and n_policy >= 1
+    held, _ = seen[-1]
+    assert held.controller_trajectories >= 4 and held.policy_trajectories >= 1
+    assert held.score_min <= held.score_mean <= held.score_max
     assert any(set(sources) == {SOURCE_CONTROLLER, SOURCE_POLICY} for _, sources in seen)
     rows = read_csv(tmp_path / "iterations.csv")
     assert [r["phase"] for r in rows][:1] == ["imitation"] and "practice" in [r["phase"] for r in rows]
@@ -196,3 +198,55 @@ def test_gps_brings_the_policy_within_ten_percent_of_the_controllers_cost(tmp_pa
     policy_cost, controller_cost = -float(last["policy_return"]), -float(last["deterministic_return"])
     assert abs(policy_cost - controller_cost) <= 0.1 * abs(controller_cost)
     assert float(last["imitation_rmse"]) < 0.05
+
+
+def test_the_fault_checkpoint_restores_the_whole_method(tmp_path):
+    algo = build(tmp_path, "wnepo")
+    algo.guidance.iterate("imitation")
+    with torch.no_grad():
+        algo.actor.net.mean_head.bias.fill_(float("nan"))
+    with pytest.raises(NonFinitePolicyError, match="checkpoint written to"):
+        algo.guidance.iterate("imitation")
+    (tmp_path / "fresh").mkdir()
+    fresh = build(tmp_path / "fresh", "wnepo")
+    fresh.load_checkpoint(tmp_path / "checkpoints" / "fault.pt")
+    torch.testing.assert_close(fresh.guidance.trainer.lambda_k, algo.guidance.trainer.lambda_k)
+    assert len(fresh.buffer) == len(algo.buffer) > 0
+
+
+def test_nu_moves_only_on_rows_with_live_samples(tmp_path):
+    algo = build(tmp_path, "gps", "algo.badmm.nu_schedule=adaptive")
+    trainer = algo.guidance.trainer
+    trainer.step()
+    episodes = trainer.collect()
+    samples, _ = trainer.controllers.summarise(episodes)
+    from wnepo.gps.trainer import _episode_observations
+
+    observations = [_episode_observations(eps, trainer.controllers.points) for eps in episodes]
+    for smp in samples:  # every sample "falls" after step 3: rows 4.. have no live sample
+        smp.mask[:, 4:] = False
+    before = trainer.nu.clone()
+    for _ in range(3):
+        trainer.dual_step(samples, observations)
+    torch.testing.assert_close(trainer.nu[:, 4:], before[:, 4:])
+    assert not torch.equal(trainer.nu[:, :4], before[:, :4])
+
+
+def test_practice_controllers_never_overspend_the_budget(tmp_path):
+    algo = build(tmp_path, "wnepo", "algo.mini_batch_size=50", "algo.steps_per_iteration=50", "buffer.slice_len=10",
+                 "algo.practice.controller_every=1", "algo.switch_tol=1e9", "collector.frames_per_batch=50",
+                 episodes=24)
+    algo.train()
+    recorder = algo.run.recorder
+    assert recorder.episodes <= 24
+    policy_steps = sum(int(t.shape[0]) for t in algo.buffer.storage.trajectories()
+                       if int(t.get(TRAJ_SOURCE_KEY)[0]) == SOURCE_POLICY)
+    assert policy_steps <= recorder.env_steps
+
+
+def test_a_run_that_never_switches_records_null_switch_entries(tmp_path):
+    algo = build(tmp_path, "wnepo", "algo.switch_tol=0", "algo.max_imitation_fraction=null", episodes=8)
+    algo.train()
+    assert algo.phase == "imitation"
+    assert {k: algo.run.summary[k] for k in ("switch_episode", "switch_reason", "switch_iteration")} == {
+        "switch_episode": None, "switch_reason": None, "switch_iteration": None}

@@ -230,7 +230,8 @@ def test_a_failed_update_keeps_the_controller_and_says_why(monkeypatch):
     monkeypatch.setattr("wnepo.algos.ilqg.lqr_step", broken)
     entry = _entry()
     trainer._update_condition(state, dyn, cost, entry)
-    assert state.controller is before and entry.predicted_improvement == 0.0
+    # a kept controller is neither an improvement nor convergence (Algorithm 1 line 10 must not fire on it)
+    assert state.controller is before and math.isnan(entry.predicted_improvement) and entry.converged is None
     assert any("controller update failed" in n and "non-finite" in n for n in entry.notes)
 
 

@@ -45,17 +45,29 @@ from wnepo.algos.ilqg import (
 )
 from wnepo.algos.ppo import PPOAlgorithm, build_actor, validate_ppo_config
 from wnepo.algos.ppo_weighted import buffer_capacity_transitions
-from wnepo.buffers import SOURCE_CONTROLLER, SOURCE_POLICY, TRAJ_SOURCE_KEY, fifo_replay_buffer, weighted_replay_buffer
+from wnepo.buffers import (
+    SOURCE_CONTROLLER,
+    SOURCE_POLICY,
+    TRAJ_ID_KEY,
+    TRAJ_SCORE_KEY,
+    TRAJ_SOURCE_KEY,
+    fifo_replay_buffer,
+    weighted_replay_buffer,
+)
 from wnepo.gps.badmm import NU_SCHEDULES, TARGET_FORMS
 from wnepo.gps.trainer import BADMMTrainer, GPSIterationLog, NonFinitePolicyError, buffer_contents, settings_from_config
 from wnepo.report import IMITATION_FIELDS
 
 log = logging.getLogger(__name__)
 
+#: ``results.json``'s switch entries of a run that never left the imitation phase.
+NO_SWITCH = {"switch_episode": None, "switch_reason": None, "switch_iteration": None}
+
 #: Columns of ``iterations.csv`` after ``ITERATIONS_FIELDS`` for the guided methods.
 GPS_FIELDS = ("phase", "policy_fall_rate", "policy_kl", "policy_std", "nu_mean", "lambda_norm", "imitation_rmse",
               "imitation_epochs", "controller_cost_gap", "buffer_transitions", "buffer_controller_trajectories",
-              "buffer_policy_trajectories", "imitation_s", *ILQG_FIELDS)
+              "buffer_policy_trajectories", "buffer_score_mean", "buffer_score_min", "buffer_score_max",
+              "imitation_s", *ILQG_FIELDS)
 
 
 def validate_badmm_config(cfg: DictConfig) -> None:
@@ -147,18 +159,40 @@ def _policy_buffer(cfg: DictConfig, horizon: int, weighted: bool):
     return fifo_replay_buffer(buffer_capacity_transitions(b, horizon), sampler="transition")
 
 
-def buffer_sources(buffer) -> tuple[int, int, int]:
-    """(transitions, controller trajectories, policy trajectories) in a wnepo buffer, from ``("traj", "source")``."""
+@dataclass(frozen=True)
+class BufferContents:
+    """What a wnepo buffer holds, from its ``("traj", "id")``, ``("traj", "source")`` and ``("traj", "score")``.
+
+    Attributes:
+        transitions: stored steps.
+        controller_trajectories, policy_trajectories: stored trajectories by source (0 without sources).
+        score_mean, score_min, score_max: over stored trajectories whose score is known (NaN if none).
+    """
+
+    transitions: int = 0
+    controller_trajectories: int = 0
+    policy_trajectories: int = 0
+    score_mean: float = math.nan
+    score_min: float = math.nan
+    score_max: float = math.nan
+
+
+def buffer_sources(buffer) -> BufferContents:
+    """The :class:`BufferContents` of a wnepo buffer (weighted or FIFO)."""
     data = buffer_contents(buffer)
     if data is None:
-        return 0, 0, 0
-    ids, sources = data.get(("traj", "id")), data.get(TRAJ_SOURCE_KEY) if TRAJ_SOURCE_KEY in data.keys(True) else None
-    if sources is None:
-        return int(data.shape[0]), 0, 0
-    counts = []
-    for source in (SOURCE_CONTROLLER, SOURCE_POLICY):
-        counts.append(int(torch.unique(ids[sources.reshape(-1) == source]).numel()))
-    return int(data.shape[0]), counts[0], counts[1]
+        return BufferContents()
+    ids = data.get(TRAJ_ID_KEY).reshape(-1)
+    first = torch.ones_like(ids, dtype=torch.bool)
+    first[1:] = ids[1:] != ids[:-1]  # one entry per stored trajectory (steps of one trajectory are contiguous)
+    scores = data.get(TRAJ_SCORE_KEY).reshape(-1)[first].to(torch.float64)
+    scores = scores[torch.isfinite(scores)]
+    counts = [0, 0]
+    if TRAJ_SOURCE_KEY in data.keys(True):
+        sources = data.get(TRAJ_SOURCE_KEY).reshape(-1)[first]
+        counts = [int((sources == SOURCE_CONTROLLER).sum()), int((sources == SOURCE_POLICY).sum())]
+    stats = (float(scores.mean()), float(scores.min()), float(scores.max())) if scores.numel() else (math.nan,) * 3
+    return BufferContents(int(data.shape[0]), counts[0], counts[1], *stats)
 
 
 class Guidance:
@@ -174,8 +208,10 @@ class Guidance:
         weighted: with ``buffer=None``, build the weighted buffer rather than the FIFO one.
     """
 
-    def __init__(self, cfg: DictConfig, run: RunContext, actor, normalizer, buffer=None, *, weighted: bool = False):
+    def __init__(self, cfg: DictConfig, run: RunContext, actor, normalizer, buffer=None, *, weighted: bool = False,
+                 save_checkpoint=None):
         self.cfg, self.run = cfg, run
+        self.save_checkpoint = save_checkpoint
         self.setup = ControllerSetup.from_config(cfg, run)
         a = cfg.algo
         policy_envs = None
@@ -212,11 +248,14 @@ class Guidance:
         try:
             entry = self.trainer.step(record=lambda td: recorder.record_episode(td, source="controller"),
                                       stop=lambda: recorder.exhausted, imitate=imitate)
-        except NonFinitePolicyError:
+        except NonFinitePolicyError as err:
             path = Path(self.run.run_dir) / "checkpoints" / "fault.pt"
-            torch.save({"algo": self.cfg.algo.name, "state": self.state_dict()}, path)
-            log.error("non-finite policy action: checkpoint written to %s", path)
-            raise
+            if self.save_checkpoint is not None:
+                self.save_checkpoint(path)
+            else:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                torch.save({"algo": self.cfg.algo.name, "state": self.state_dict()}, path)
+            raise NonFinitePolicyError(f"{err} (checkpoint written to {path})") from err
         if entry is None:
             log.warning("%s: the budget ran out during iteration %d's rollouts", self.cfg.algo.name,
                         self.trainer.iteration)
@@ -224,6 +263,12 @@ class Guidance:
         self.history.append(entry)
         self._write(entry, phase)
         return entry
+
+    def switch_record(self, reason: str) -> dict[str, Any]:
+        """What ``results.json`` records of the switch to PPO: the episodes recorded before it, why, and the
+        last imitation iteration (None before any)."""
+        return {"switch_episode": self.run.recorder.episodes, "switch_reason": reason,
+                "switch_iteration": self.history[-1].iteration if self.history else None}
 
     def cost_gap(self, entry: GPSIterationLog) -> float:
         """|E_p[l] − E_p̂[l]| of the iteration's controller step, mean over conditions (Algorithm 1 line 10)."""
@@ -259,15 +304,16 @@ class Guidance:
             self._open()
         recorder = self.run.recorder
         row = controller_row(entry.controllers, recorder)
-        transitions, n_controller, n_policy = buffer_sources(self.buffer)
+        held = buffer_sources(self.buffer)
         row.update({
             "policy_return": entry.policy_return, "policy_distance_m": entry.policy_distance_m, "phase": phase,
             "policy_fall_rate": entry.policy_fall_rate, "policy_kl": entry.policy_kl, "policy_std": entry.policy_std,
             "nu_mean": entry.nu_mean, "lambda_norm": entry.lambda_norm,
             "imitation_rmse": entry.imitation_rmse[-1] if entry.imitation_rmse else "",
             "imitation_epochs": len(entry.imitation_rmse), "controller_cost_gap": self.cost_gap(entry),
-            "buffer_transitions": transitions, "buffer_controller_trajectories": n_controller,
-            "buffer_policy_trajectories": n_policy, "imitation_s": entry.imitation_s,
+            "buffer_transitions": held.transitions, "buffer_controller_trajectories": held.controller_trajectories,
+            "buffer_policy_trajectories": held.policy_trajectories, "buffer_score_mean": held.score_mean,
+            "buffer_score_min": held.score_min, "buffer_score_max": held.score_max, "imitation_s": entry.imitation_s,
         })
         if entry.notes:
             row["notes"] = " | ".join(filter(None, [row.get("notes", ""), *entry.notes]))
@@ -321,7 +367,8 @@ class GPSAlgorithm(Algorithm):
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
         self.actor, self.normalizer = build_actor(cfg, run)
-        self.guidance = Guidance(cfg, run, self.actor, self.normalizer, weighted=self.weighted)
+        self.guidance = Guidance(cfg, run, self.actor, self.normalizer, weighted=self.weighted,
+                                 save_checkpoint=self.save_checkpoint)
 
     def train(self) -> None:
         recorder = self.run.recorder
@@ -364,7 +411,8 @@ class GPSPPOAlgorithm(PPOAlgorithm):
 
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
-        self.guidance = Guidance(cfg, run, self.actor, self.normalizer)
+        self.guidance = Guidance(cfg, run, self.actor, self.normalizer, save_checkpoint=self.save_checkpoint)
+        self.guidance.switch = dict(NO_SWITCH)
 
     def train(self) -> None:
         recorder = self.run.recorder
@@ -382,9 +430,9 @@ class GPSPPOAlgorithm(PPOAlgorithm):
                     break
         finally:
             self.guidance.close()
+        self.run.summary.update(self.guidance.switch)
         if reason is not None:
-            self.guidance.switch = {"switch_episode": recorder.episodes, "switch_reason": reason,
-                                    "switch_iteration": self.guidance.trainer.iteration}
+            self.guidance.switch = self.guidance.switch_record(reason)
             self.run.summary.update(self.guidance.switch)
             super().train()
 

@@ -613,19 +613,21 @@ class ILQGTrainer:
         except (ValueError, RuntimeError) as err:
             entry.notes.append(f"controller update failed, controller kept ({err})")
             new, kl, kl_met = current, 0.0, False
+        kept = new is current
         predicted = _total_expected_cost(cost, dynamics, new)
         if not (math.isfinite(predicted) and math.isfinite(laplace)):
             entry.notes.append("non-finite expected cost after the update: controller kept")
-            new, predicted = current, laplace
+            new, predicted, kept = current, laplace, True
         entry.predicted_cost = predicted
-        entry.predicted_improvement = laplace - predicted
+        # a kept controller predicts no change, which is not convergence: no improvement is reported then
+        entry.predicted_improvement = math.nan if kept else laplace - predicted
         entry.kl, entry.eta, entry.kl_met = kl, eta, kl_met
         entry.eta_at_bound = bool(
             math.isclose(eta, s.max_eta, rel_tol=1e-6) or math.isclose(eta, s.min_eta, rel_tol=1e-6)
         )
         if not kl_met and entry.eta_at_bound:
             entry.notes.append(f"KL target {epsilon:.4g} not met: KL {kl:.4g} with eta at its bound {eta:.3g}")
-        entry.converged = abs(entry.predicted_improvement) <= s.converge_tol
+        entry.converged = None if kept else abs(entry.predicted_improvement) <= s.converge_tol
         state.sampled_controller, state.controller = current, new
         state.dynamics, state.cost = dynamics, cost
         state.laplace_cost, state.predicted_cost = laplace, predicted

@@ -232,7 +232,7 @@ class PPOAlgorithm(Algorithm):
                         if not recorder.exhausted:
                             self._after_iteration()
                     chunks, steps, episodes = [], 0, 0
-                if last:
+                if last or recorder.exhausted:  # _after_iteration may have spent the budget (wnepo's controllers)
                     break
         finally:
             collector.shutdown()

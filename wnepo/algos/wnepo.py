@@ -24,7 +24,10 @@ density they were drawn from, so the ratio π_θ/μ is a true importance ratio. 
 (``algo.importance_weights=truncated``) it is capped at ``algo.max_importance_ratio`` (ρ̄ = 1) and clipping acts
 on π_θ/π_prox (the decoupled objective of :mod:`wnepo.algos.ppo_weighted`): a controller step much more likely
 under π_θ than under p cannot dominate the update, and one that π_θ would rarely take contributes in proportion
-to its ratio. ``algo.importance_weights=ratio`` uses PPO's plain clipped ratio instead.
+to its ratio. ``algo.importance_weights=ratio`` uses PPO's plain clipped ratio instead. A known inexactness:
+on an action dimension the controller drove past ±1, D holds the clamped action while the stored log p(u|x) is
+the Gaussian density of the unclamped draw, whereas π_θ's ``ClampedNormal`` puts a point mass at the bound; the
+ratio of such a step is then not a density ratio (the cap bounds its weight, it does not correct it).
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ from omegaconf import DictConfig
 from tensordict import TensorDictBase
 
 from wnepo.algos.base import RunContext
-from wnepo.algos.gps import Guidance, PhaseSwitch, validate_badmm_config
+from wnepo.algos.gps import NO_SWITCH, Guidance, PhaseSwitch, validate_badmm_config
 from wnepo.algos.ilqg import _config_error, _is_int, _is_number
 from wnepo.algos.ppo_weighted import WEPPOAlgorithm, validate_we_ppo_config
 from wnepo.buffers import SOURCE_POLICY, TRAJ_SOURCE_KEY
@@ -75,10 +78,13 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
 
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
-        self.guidance = Guidance(cfg, run, self.actor, self.normalizer, buffer=self.buffer)
+        self.guidance = Guidance(cfg, run, self.actor, self.normalizer, buffer=self.buffer,
+                                 save_checkpoint=self.save_checkpoint)
+        self.guidance.switch = dict(NO_SWITCH)
         self.switch = PhaseSwitch(float(cfg.algo.switch_tol))
         self.phase = "imitation"
         self.practice_updates = 0
+        self._updates_seen = 0
 
     def train(self) -> None:
         recorder = self.run.recorder
@@ -107,8 +113,7 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
         if self.phase == "practice":
             return
         self.phase = "practice"
-        self.guidance.switch = {"switch_episode": self.run.recorder.episodes, "switch_reason": reason,
-                                "switch_iteration": self.guidance.trainer.iteration}
+        self.guidance.switch = self.guidance.switch_record(reason)
 
     def _observe(self, batch: TensorDictBase) -> None:
         flat = batch.reshape(-1)
@@ -116,6 +121,9 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
         self.buffer.extend(flat.select(*BUFFER_KEYS, strict=False))
 
     def _after_iteration(self) -> None:
+        if self.updates == self._updates_seen:  # WE-PPO skipped the update (too little data in D)
+            return
+        self._updates_seen = self.updates
         self.practice_updates += 1
         every = int(self.cfg.algo.practice.controller_every)
         if every and self.practice_updates % every == 0:
@@ -133,3 +141,4 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
         self.guidance.load_state_dict(state)
         self.phase = str(state["phase"])
         self.practice_updates = int(state["practice_updates"])
+        self._updates_seen = self.updates

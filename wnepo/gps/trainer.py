@@ -300,6 +300,8 @@ class BADMMTrainer:
         samples, logs = self.controllers.summarise(episodes, self.deterministic_envs)
         observations = [_episode_observations(eps, self.controllers.points) for eps in episodes]
         notes: list[str] = []
+        if self.imitated and not imitate:
+            self.policy_cov = self._policy_covariance_at(samples, observations)
         terms = self.policy_terms(samples, observations, notes) if self.imitated else None
         self.controllers.update(samples, logs, timing, terms)
         entry = GPSIterationLog(IterationLog(self.controllers.iteration, logs, **timing), notes=notes)
@@ -318,6 +320,13 @@ class BADMMTrainer:
         if self.policy_envs is not None:
             self.evaluate_policy(entry)
         return entry
+
+    @torch.no_grad()
+    def _policy_covariance_at(self, samples: Sequence[Samples], observations: Sequence[torch.Tensor]) -> torch.Tensor:
+        """Σ^π when the policy was not just set by Eq. 24 (e.g. PPO has trained its std head since): the mean of
+        diag σ(o)² over the live sample observations (cbfinn/gps's ``pol_S += mean pol_sig``)."""
+        obs = torch.cat([o[smp.mask] for o, smp in zip(observations, samples, strict=True)])
+        return torch.diag(self.actor.std(obs).to(torch.float64).pow(2).mean(0))
 
     def policy_terms(self, samples: Sequence[Samples], observations: Sequence[torch.Tensor],
                      notes: list[str]) -> list[PolicyTerm | None]:
@@ -393,9 +402,14 @@ class BADMMTrainer:
             self.lambda_k[c] = dual_step(self.lambda_k[c], self.nu[c], e_pi, e_p, s.dual_rate, precision=precision)
             kl = gaussian_kl(mean_p, ctrl.cov, torch.where(smp.mask[..., None], mean_pi, mean_p), self.policy_cov)
             kl_t = (w * kl).sum(0) / n  # (P,)
-            self.nu[c] = update_nu(self.nu[c], kl_t, schedule=s.nu_schedule, increase=s.nu_increase,
-                                   decrease=s.nu_decrease, lower=s.nu_lower, upper=s.nu_upper, min_nu=s.min_nu,
-                                   max_nu=s.max_nu)
+            # ν moves only where KL_t is measured: rows with a live sample, the never-executed row T excluded
+            # (a row after every sample fell would read KL_t = 0 and halve ν there at every iteration)
+            live = w[:, :-1].sum(0) >= 1
+            if bool(live.any()):
+                rows = live.nonzero().squeeze(-1)
+                self.nu[c, rows] = update_nu(self.nu[c, rows], kl_t[rows], schedule=s.nu_schedule,
+                                             increase=s.nu_increase, decrease=s.nu_decrease, lower=s.nu_lower,
+                                             upper=s.nu_upper, min_nu=s.min_nu, max_nu=s.max_nu)
             kls.append(float((w * kl).sum() / w.sum().clamp_min(1.0)))
         return _mean(kls)
 
