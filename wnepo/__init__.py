@@ -4,7 +4,8 @@ Subpackages:
     envs      the paper's 3D biped as a dm_control domain, and the TorchRL env factory
     buffers   weighted (Eq. 6) and FIFO trajectory storage for TorchRL replay buffers
     control   linear-Gaussian controllers, dynamics fitting, KL-constrained LQR
-    policies  actor and critic networks, imitation loss
+    policies  actor and critic networks
+    gps       guided policy search by BADMM: imitation targets and loss (Eq. 24-25), duals, policy linearisation
     algos     the seven methods of the paper's §4.1.3, behind a registry
 
 The most used names are re-exported here, imported on first use so that ``import wnepo`` stays light:
