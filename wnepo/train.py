@@ -98,12 +98,24 @@ def build_algorithm(cfg: DictConfig, run_dir: Path, recorder: EpisodeRecorder | 
     return algorithm_class(cfg.algo.name)(cfg, run)
 
 
+def seed_everything(seed: int) -> None:
+    """Seeds torch, NumPy's and Python's global generators: some libraries (dm_control's task randomness when
+    an env is built without a seed, before a collector reseeds it) draw from the global NumPy state."""
+    import random
+
+    import numpy as np
+
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    random.seed(seed)
+
+
 def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     """Train, evaluate and write the run directory; returns the content of ``results.json``."""
     validate_config(cfg)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(int(cfg.seed))
+    seed_everything(int(cfg.seed))
     logger = make_logger(cfg, run_dir)
     timing = {}
     with EpisodeRecorder(run_dir, int(cfg.budget.episodes), cfg.budget.env_steps, logger=logger,
