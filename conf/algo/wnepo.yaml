@@ -14,4 +14,5 @@ algo:
   importance_weights: truncated  # controller steps in D were drawn from p(u|x): capped ratio pi/mu (we_ppo.yaml)
   max_importance_ratio: 1.0
   practice:
+    critic_warmup_steps: 0       # critic-only steps on sequences of D at the switch, before the first PPO update
     controller_every: 4        # a BADMM controller iteration (M rollouts per condition into D, fit, LQR, lambda) every N PPO updates; 0: none

@@ -4,6 +4,7 @@ under ``+experiment=smoke``."""
 
 import csv
 import json
+import math
 
 import pytest
 import torch
@@ -157,6 +158,7 @@ def test_wnepo_practice_draws_from_a_buffer_of_controller_and_policy_trajectorie
     ("we_gps", "buffer=fifo", "algo=we_gps trains on the weighted buffer"),
     ("wnepo", "algo.switch_tol=-1", "algo.switch_tol=-1 must be a number >= 0"),
     ("wnepo", "buffer=fifo", "algo=wnepo keeps its experiences in the weighted buffer D"),
+    ("wnepo", "algo.practice.critic_warmup_steps=-1", "algo.practice.critic_warmup_steps=-1 must be an integer >= 0"),
     ("gps_ppo", "algo.max_imitation_fraction=2", "algo.max_imitation_fraction=2 must be a number in"),
 ])
 def test_config_checks_name_the_key(algo, override, match):
@@ -250,3 +252,15 @@ def test_a_run_that_never_switches_records_null_switch_entries(tmp_path):
     assert algo.phase == "imitation"
     assert {k: algo.run.summary[k] for k in ("switch_episode", "switch_reason", "switch_iteration")} == {
         "switch_episode": None, "switch_reason": None, "switch_iteration": None}
+
+
+def test_critic_warm_up_trains_the_critic_only_on_sequences_of_d(tmp_path):
+    algo = build(tmp_path, "wnepo", "algo.mini_batch_size=20", "buffer.slice_len=10")
+    algo.guidance.iterate("imitation")  # 4 episodes of 10 steps in D
+    actor_before = [p.detach().clone() for p in algo.actor.parameters()]
+    critic_before = [p.detach().clone() for p in algo.critic.parameters()]
+    losses = algo.warm_up_critic(30)
+    assert len(losses) == 30 and all(map(math.isfinite, losses))
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, algo.actor.parameters(), strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(critic_before, algo.critic.parameters(), strict=True))
+    assert algo.warm_up_critic(0) == []

@@ -42,7 +42,7 @@ from wnepo.algos.base import RunContext
 from wnepo.algos.gps import NO_SWITCH, Guidance, PhaseSwitch, validate_badmm_config
 from wnepo.algos.ilqg import _config_error, _is_int, _is_number
 from wnepo.algos.ppo_weighted import WEPPOAlgorithm, validate_we_ppo_config
-from wnepo.buffers import SOURCE_POLICY, TRAJ_SOURCE_KEY
+from wnepo.buffers import MASK_KEY, SOURCE_POLICY, TRAJ_SOURCE_KEY
 from wnepo.gps.trainer import BUFFER_KEYS
 
 
@@ -57,9 +57,10 @@ def validate_wnepo_config(cfg: DictConfig) -> None:
     tol = a.get("switch_tol")
     if not (_is_number(tol) and tol >= 0):
         raise _config_error(f"algo.switch_tol={tol!r} must be a number >= 0 (cost units)")
-    every = (a.get("practice") or {}).get("controller_every")
-    if not (_is_int(every) and every >= 0):
-        raise _config_error(f"algo.practice.controller_every={every!r} must be an integer >= 0")
+    for key in ("controller_every", "critic_warmup_steps"):
+        value = (a.get("practice") or {}).get(key)
+        if not (_is_int(value) and value >= 0):
+            raise _config_error(f"algo.practice.{key}={value!r} must be an integer >= 0")
 
 
 class WNEPOAlgorithm(WEPPOAlgorithm):
@@ -102,6 +103,9 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
                     break
             if reason is not None:
                 self.switch_to_practice(reason)
+                losses = self.warm_up_critic(int(self.cfg.algo.practice.get("critic_warmup_steps", 0) or 0))
+                if losses:
+                    self.run.summary["critic_warmup_loss"] = [losses[0], losses[-1]]
                 super().train()
         finally:
             self.guidance.close()
@@ -114,6 +118,31 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
             return
         self.phase = "practice"
         self.guidance.switch = self.guidance.switch_record(reason)
+
+    def warm_up_critic(self, steps: int) -> list[float]:
+        """Critic-only gradient steps on sequences of D before the first PPO update (``algo.practice.
+        critic_warmup_steps``): at the switch the critic has never been trained, and the first advantages
+        would be noise on top of an imitated policy. Each step recomputes GAE's value targets with the current
+        critic on a fresh sample (fitted TD(λ)); the policy is not touched. Returns the loss per step."""
+        mini_batch, slice_len = int(self.cfg.algo.mini_batch_size), int(self.cfg.buffer.slice_len)
+        if steps <= 0 or len(self.buffer) < mini_batch:
+            return []
+        losses = []
+        for _ in range(steps):
+            sample = self._prepare(self.buffer.sample(mini_batch), extra_keys=(MASK_KEY,))
+            sequences = sample.reshape(mini_batch // slice_len, slice_len)
+            self._estimate_advantage(sequences)
+            flat = sequences.reshape(-1)
+            flat = flat[flat.get(MASK_KEY)]
+            value = self.critic(flat.select("observation").clone()).get("state_value")
+            loss = (value - flat.get("value_target")).pow(2).mean()
+            self.critic_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if self.cfg.algo.max_grad_norm:
+                torch.nn.utils.clip_grad_norm_(self.critic.parameters(), float(self.cfg.algo.max_grad_norm))
+            self.critic_optimizer.step()
+            losses.append(float(loss.detach()))
+        return losses
 
     def _observe(self, batch: TensorDictBase) -> None:
         flat = batch.reshape(-1)
