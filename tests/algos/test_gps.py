@@ -264,3 +264,16 @@ def test_critic_warm_up_trains_the_critic_only_on_sequences_of_d(tmp_path):
     assert all(torch.equal(a, b) for a, b in zip(actor_before, algo.actor.parameters(), strict=True))
     assert not all(torch.equal(a, b) for a, b in zip(critic_before, algo.critic.parameters(), strict=True))
     assert algo.warm_up_critic(0) == []
+
+
+def test_gps_trains_on_a_fifo_of_the_weighted_buffers_transition_capacity_and_we_gps_on_the_weighted(tmp_path):
+    gps = build(tmp_path, "gps")
+    assert gps.guidance.buffer.storage.max_size == 600 * 10  # buffer.capacity trajectories x 10-step episodes
+    assert not hasattr(gps.guidance.buffer.storage, "trajectories")
+    (tmp_path / "we").mkdir()
+    we_gps = build(tmp_path / "we", "we_gps")
+    assert hasattr(we_gps.guidance.buffer.storage, "trajectories")
+    for algo in (gps, we_gps):
+        algo.guidance.trainer.collect()
+        held = buffer_sources(algo.guidance.buffer)
+        assert (held.transitions, held.controller_trajectories, held.policy_trajectories) == (40, 4, 0)
