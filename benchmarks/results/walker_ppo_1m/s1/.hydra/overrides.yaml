@@ -1,0 +1,7 @@
+- env=walker_walk
+- algo=ppo
+- budget.episodes=1000000
+- budget.env_steps=1000000
+- video=false
+- progress=false
+- seed=1
