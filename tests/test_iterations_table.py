@@ -1,19 +1,10 @@
 """scripts/iterations_table.py turns a run's iterations.csv into the Markdown table RESULTS.md shows."""
 
 import csv
-import importlib.util
-from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "iterations_table.py"
-
-
-def load_script():
-    spec = importlib.util.spec_from_file_location("iterations_table", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests._scripts import load_script
 
 
 def test_table_keeps_the_columns_the_run_has_and_formats_missing_values(tmp_path):
@@ -25,7 +16,7 @@ def test_table_keeps_the_columns_the_run_has_and_formats_missing_values(tmp_path
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    lines = load_script().table(tmp_path).splitlines()
+    lines = load_script("iterations_table").table(tmp_path).splitlines()
     assert lines[0] == ("| k | phase | episodes | controller return | controller distance m | policy return | "
                         "imitation RMSE |")
     assert lines[2] == "| 0 | imitation | 20 | 25.05 | 0.009 | – | – |"
@@ -33,7 +24,7 @@ def test_table_keeps_the_columns_the_run_has_and_formats_missing_values(tmp_path
 
 
 def test_a_run_without_iterations_is_an_error(tmp_path, capsys):
-    module = load_script()
+    module = load_script("iterations_table")
     with pytest.raises(FileNotFoundError):
         module.table(tmp_path)
     assert module.main([str(tmp_path)]) == 2 and "iterations.csv" in capsys.readouterr().err

@@ -2,18 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "example_sac_weighted_buffer.py"
+from tests._scripts import load_script
 
 
 def load_example():
-    spec = importlib.util.spec_from_file_location("example_sac_weighted_buffer", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("example_sac_weighted_buffer")
 
 
 def test_sac_trains_from_the_weighted_buffer():

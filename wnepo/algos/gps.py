@@ -24,6 +24,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -148,10 +149,7 @@ def fits_imitation_budget(used_episodes: int, used_steps: int, next_episodes: in
 def _policy_buffer(cfg: DictConfig, horizon: int, weighted: bool):
     """The policy's training set: a weighted buffer (``we_gps``) or a FIFO one of the same transition capacity."""
     b = cfg.buffer
-    if weighted:
-        if b.kind != "weighted":
-            raise _config_error(f"buffer.kind={b.kind!r}: algo={cfg.algo.name} trains on the weighted buffer; "
-                                f"use buffer=weighted (or algo=gps for the FIFO buffer)")
+    if weighted:  # buffer.kind == "weighted": GPSAlgorithm.validate_config checked it
         return weighted_replay_buffer(
             int(b.capacity), alpha=tuple(b.alpha), gamma=float(b.gamma), sampler="transition",
             max_transitions=None if b.get("max_transitions") is None else int(b.max_transitions),
@@ -241,6 +239,25 @@ class Guidance:
         return fits_imitation_budget(recorder.episodes, recorder.env_steps, self.episodes_per_iteration,
                                      self.episodes_per_iteration * self.setup.horizon, recorder.max_episodes,
                                      recorder.max_env_steps, self.cfg.algo.get("max_imitation_fraction"))
+
+    def imitate_until(self, converged: Callable[[GPSIterationLog], bool]) -> str | None:
+        """Imitation iterations until ``converged(entry)`` (Algorithm 1 line 10, as the method reads it), the
+        imitation budget (:meth:`imitation_budget_left`) or the whole budget ends them.
+
+        Returns:
+            Why the imitation phase ended: ``"converged"``, ``"imitation budget"``, or None when the whole
+            budget ran out first (no switch to practice).
+        """
+        recorder = self.run.recorder
+        while not recorder.exhausted:
+            if not self.imitation_budget_left():
+                return "imitation budget"
+            entry = self.iterate("imitation")
+            if entry is None:
+                return None
+            if converged(entry):
+                return "converged"
+        return None
 
     def iterate(self, phase: str, *, imitate: bool = True) -> GPSIterationLog | None:
         """One BADMM iteration, logged; None when the budget ran out during its rollouts."""
@@ -415,19 +432,8 @@ class GPSPPOAlgorithm(PPOAlgorithm):
         self.guidance.switch = dict(NO_SWITCH)
 
     def train(self) -> None:
-        recorder = self.run.recorder
         try:
-            reason = None
-            while not recorder.exhausted:
-                if not self.guidance.imitation_budget_left():
-                    reason = "imitation budget"
-                    break
-                entry = self.guidance.iterate("imitation")
-                if entry is None:
-                    break
-                if entry.controllers.converged:
-                    reason = "converged"
-                    break
+            reason = self.guidance.imitate_until(lambda entry: entry.controllers.converged)
         finally:
             self.guidance.close()
         self.run.summary.update(self.guidance.switch)

@@ -227,9 +227,10 @@ class PPOAlgorithm(Algorithm):
                 if last or (episodes >= int(self.cfg.algo.episodes_per_iteration)
                             and steps >= self._min_iteration_steps()):
                     if steps >= int(self.cfg.algo.mini_batch_size):
+                        updates = self.updates
                         self._train_iteration(torch.cat(chunks, dim=-1))
                         collector.update_policy_weights_()
-                        if not recorder.exhausted:
+                        if self.updates > updates and not recorder.exhausted:
                             self._after_iteration()
                     chunks, steps, episodes = [], 0, 0
                 if last or recorder.exhausted:  # _after_iteration may have spent the budget (wnepo's controllers)
@@ -244,7 +245,8 @@ class PPOAlgorithm(Algorithm):
         """Hook for every collected batch (WE-PPO stores it in its buffer)."""
 
     def _after_iteration(self) -> None:
-        """Hook after each policy update while budget remains (WNEPO's controllers add trajectories here)."""
+        """Hook after each policy update that took place (WE-PPO skips one while its buffer holds less than a
+        mini-batch), while budget remains: WNEPO's controllers add trajectories here."""
 
     # ----------------------------------------------------------------------------------------------------
     # update

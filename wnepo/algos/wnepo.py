@@ -85,22 +85,11 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
         self.switch = PhaseSwitch(float(cfg.algo.switch_tol))
         self.phase = "imitation"
         self.practice_updates = 0
-        self._updates_seen = 0
 
     def train(self) -> None:
-        recorder = self.run.recorder
-        reason = None
         try:
-            while not recorder.exhausted:
-                if not self.guidance.imitation_budget_left():
-                    reason = "imitation budget"
-                    break
-                entry = self.guidance.iterate("imitation")
-                if entry is None:
-                    break
-                if self.switch.observe(self.guidance.cost_gap(entry), entry.iteration):
-                    reason = "converged"
-                    break
+            reason = self.guidance.imitate_until(
+                lambda entry: self.switch.observe(self.guidance.cost_gap(entry), entry.iteration))
             if reason is not None:
                 self.switch_to_practice(reason)
                 losses = self.warm_up_critic(int(self.cfg.algo.practice.get("critic_warmup_steps", 0) or 0))
@@ -150,9 +139,6 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
         self.buffer.extend(flat.select(*BUFFER_KEYS, strict=False))
 
     def _after_iteration(self) -> None:
-        if self.updates == self._updates_seen:  # WE-PPO skipped the update (too little data in D)
-            return
-        self._updates_seen = self.updates
         self.practice_updates += 1
         every = int(self.cfg.algo.practice.controller_every)
         if every and self.practice_updates % every == 0:
@@ -170,4 +156,3 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
         self.guidance.load_state_dict(state)
         self.phase = str(state["phase"])
         self.practice_updates = int(state["practice_updates"])
-        self._updates_seen = self.updates

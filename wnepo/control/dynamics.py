@@ -218,13 +218,7 @@ def fit_dynamics(
     dZ, D = dX + dU, 2 * dX + dU
     if T < 2:
         raise ValueError(f"need at least 2 time steps to fit dynamics, got T={T}")
-    if mask is None:
-        valid = torch.ones(X.shape[:-1], dtype=torch.float64)
-    else:
-        mask = torch.as_tensor(mask)
-        if mask.shape != X.shape[:-1]:
-            raise ValueError(f"mask must have shape (..., N, T) = {tuple(X.shape[:-1])}, got {tuple(mask.shape)}")
-        valid = mask.to(torch.float64)
+    mask, valid = _validity(mask, X, "(..., N, T)")
 
     y = torch.cat([X[..., :-1, :], U[..., :-1, :], X[..., 1:, :]], dim=-1)  # (..., N, T-1, D)
     w = valid[..., :-1] * valid[..., 1:]  # (..., N, T-1)
@@ -269,6 +263,17 @@ def _resolve_prior(prior, X, U, mask, D):
             f"got {tuple(niw.mu0.shape)}"
         )
     return niw, x0_prior
+
+
+def _validity(mask, X, labels):
+    """``(mask, valid)``: the mask as a tensor (or None) and the float64 weights ``X.shape[:-1]`` it gives (1 for
+    valid); a mask of another shape raises, naming the expected one with ``labels`` (e.g. ``"(N, T)"``)."""
+    if mask is None:
+        return None, torch.ones(X.shape[:-1], dtype=torch.float64)
+    mask = torch.as_tensor(mask)
+    if mask.shape != X.shape[:-1]:
+        raise ValueError(f"mask must have shape {labels} = {tuple(X.shape[:-1])}, got {tuple(mask.shape)}")
+    return mask, mask.to(torch.float64)
 
 
 def _weighted_moments(y, w):

@@ -32,7 +32,13 @@ from dataclasses import dataclass
 import torch
 
 from wnepo.control._checks import as_f64, broadcast_batch, check_finite, check_trailing, eye_like, sym
-from wnepo.control.dynamics import NormalInverseWishart, _condition, _joint_gaussian, _weighted_moments
+from wnepo.control.dynamics import (
+    NormalInverseWishart,
+    _condition,
+    _joint_gaussian,
+    _validity,
+    _weighted_moments,
+)
 from wnepo.control.prior import PooledGMMPrior
 
 __all__ = ["PolicyPriorGMM", "linearize_policy"]
@@ -119,13 +125,7 @@ def linearize_policy(
     check_finite("policy_cov", S)
     if not regularization > 0:
         raise ValueError(f"regularization must be > 0, got {regularization}")
-    if mask is None:
-        valid = torch.ones(X.shape[:-1], dtype=torch.float64)
-    else:
-        mask = torch.as_tensor(mask)
-        if mask.shape != X.shape[:-1]:
-            raise ValueError(f"mask must have shape (N, T) = {tuple(X.shape[:-1])}, got {tuple(mask.shape)}")
-        valid = mask.to(torch.float64)
+    mask, valid = _validity(mask, X, "(N, T)")
 
     y = torch.cat([X, M], dim=-1)  # (..., N, T, D)
     n, mean, scatter = _weighted_moments(y, valid)
