@@ -46,6 +46,9 @@ class _FixedPolicyAlgorithm(Algorithm):
                               frames_per_batch=int(self.cfg.collector.frames_per_batch), total_frames=-1,
                               auto_register_policy_transforms=False)
         collector.set_seed(int(self.cfg.seed))
+        # The collector reset its env when it was built, before the seed: without this reset the first
+        # episode would start from an unseeded draw and runs with the same seed would differ.
+        collector.reset()
         try:
             for batch in collector:
                 self.run.recorder.record_batch(batch)

@@ -201,6 +201,9 @@ class PPOAlgorithm(Algorithm):
             collector = Collector(self.run.env_factory(), self.actor, frames_per_batch=frames, total_frames=-1,
                                   auto_register_policy_transforms=False)
         collector.set_seed(int(self.cfg.seed))
+        # The collector reset its env when it was built, before the seed: without this reset the first
+        # episode would start from an unseeded draw and runs with the same seed would differ.
+        collector.reset()
         return collector
 
     def _min_iteration_steps(self) -> int:
