@@ -5,6 +5,7 @@ defaults:
   - algo: wnepo
   - buffer: weighted
   - logger: csv
+  - expert: lqr                     # algo=ilqg's expert: lqr | mpc (conf/expert/)
   - override hydra/launcher: local   # multirun (-m) runs jobs in parallel; also: ray, slurm
   - _self_
 
@@ -19,13 +20,29 @@ eval:
   trials: 30          # §4.2.2: 30 trials of the deterministic policy, each with freshly drawn contact parameters
   seed_offset: 100000 # evaluation envs are seeded with seed + seed_offset, apart from every training env
 
-collector:
-  backend: local      # local (TorchRL's in-process Collector); later: process, ray
-  num_workers: 1
+collector:           # how PPO-type methods collect and how iLQG-type methods run their rollouts (wnepo.collectors)
+  backend: local      # local: in this process | process: one worker process per env | ray: Ray actors/tasks
+  num_workers: 1      # envs (local), worker processes (process), Ray actors (ray); same data for a seed
   frames_per_batch: 400
+  fast: true          # step dm_control directly (TorchRL's data, several times faster); false: TorchRL's plain
+                      # Collector / MultiSyncCollector / env.rollout (local backend only)
+  ray:
+    init: {address: null}   # ray.init kwargs; address null: RAY_ADDRESS, a running cluster, else a local instance
+    num_cpus: 1       # CPUs per actor/task
+    num_gpus: 0       # GPUs per actor/task: none unless set
 
-deterministic: false
-resume: false
+checkpoint:
+  every: 10           # a checkpoint every N iterations (PPO updates, iLQG/BADMM iterations); 0: only on SIGTERM/SIGINT
+  keep: 2             # periodic checkpoints kept in RUN_DIR/checkpoints/ (ckpt_NNNNNN.pt)
+
+deterministic: false  # true: deterministic torch kernels, 1 thread; same seed and machine -> identical results.json, curve.csv
+resume: false         # true: continue the run in hydra.run.dir from its last checkpoint; or the path of a run directory
+
+faults:
+  max_consecutive: 10 # faults of one kind in a row (non-finite losses, episodes ended by a simulator blow-up) that stop the run
+
+debug:
+  sigkill_at_episode: null  # fault injection for the resume tests: SIGKILL the run after recording this episode
 progress: true        # progress bar on stderr
 video: true           # render one evaluation walk into the run directory where GL is available
 

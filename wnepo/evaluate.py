@@ -80,7 +80,7 @@ def evaluate_policy(
 def write_trials_csv(trials: list[EpisodeMetrics], path: Path) -> None:
     """One row per evaluation trial."""
     with Path(path).open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["trial", "return", "distance_m", "steps", "effort", "fell"])
+        writer = csv.DictWriter(f, fieldnames=["trial", "return", "distance_m", "steps", "effort", "fell", "fault"])
         writer.writeheader()
         for i, trial in enumerate(trials):
             writer.writerow({"trial": i, **trial.as_row()})

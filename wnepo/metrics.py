@@ -11,8 +11,10 @@ from dataclasses import asdict, dataclass
 import torch
 from tensordict import TensorDictBase
 
+from wnepo.envs.faults import FAULT_KEY
+
 #: Columns of ``eval_trials.csv`` and the per-episode part of ``curve.csv``, in order.
-METRIC_FIELDS = ("return_", "distance_m", "steps", "effort", "fell")
+METRIC_FIELDS = ("return_", "distance_m", "steps", "effort", "fell", "fault")
 
 
 @dataclass(frozen=True)
@@ -24,7 +26,9 @@ class EpisodeMetrics:
         distance_m: forward displacement of the torso's centre of mass, end minus start, in metres.
         steps: number of control steps until the episode ended (400 for a full 10 s biped episode).
         effort: control effort Σ_t Σ_i u_{t,i}², in normalised action units (the reward's Σu²).
-        fell: whether the episode ended by termination (a fall) rather than by the time limit.
+        fell: whether the episode ended by termination (a fall, or a simulator fault) rather than by the time
+            limit.
+        fault: whether it ended in a simulator fault (:mod:`wnepo.envs.faults`).
     """
 
     return_: float
@@ -32,6 +36,7 @@ class EpisodeMetrics:
     steps: int
     effort: float
     fell: bool
+    fault: bool = False
 
     def as_row(self) -> dict:
         row = asdict(self)
@@ -58,6 +63,7 @@ def episode_metrics(episode: TensorDictBase) -> EpisodeMetrics:
         steps=int(episode.shape[0]),
         effort=float(action.clamp(-1.0, 1.0).pow(2).sum()),
         fell=bool(episode.get(("next", "terminated"))[-1].item()),
+        fault=bool(episode.get(("next", FAULT_KEY))[-1].item()) if ("next", FAULT_KEY) in episode.keys(True) else False,
     )
 
 
@@ -72,4 +78,5 @@ def summarize(trials: list[EpisodeMetrics], prefix: str = "eval_") -> dict:
         out[f"{prefix}{name}_mean"] = float(values.mean())
         out[f"{prefix}{name}_std"] = float(values.std(unbiased=False))
     out[f"{prefix}fall_rate"] = sum(t.fell for t in trials) / len(trials)
+    out[f"{prefix}faults"] = sum(t.fault for t in trials)
     return out

@@ -17,9 +17,11 @@ import torch
 from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
+from wnepo.checkpoint.plain import tensordict_from_plain, tensordict_to_plain
+from wnepo.faults import FaultCounter
 from wnepo.metrics import EpisodeMetrics, episode_metrics
 
-CURVE_FIELDS = ("episode", "env_steps", "source", "return", "distance_m", "steps", "effort", "fell")
+CURVE_FIELDS = ("episode", "env_steps", "source", "return", "distance_m", "steps", "effort", "fell", "fault")
 
 
 class EpisodeRecorder:
@@ -31,10 +33,15 @@ class EpisodeRecorder:
         max_env_steps: optional env-step budget (``budget.env_steps``).
         logger: an optional TorchRL logger (``log_scalar(name, value, step)``).
         progress: show a tqdm progress bar.
+        append: continue an existing ``curve.csv`` (a resumed run; :meth:`load_state_dict` restores the
+            counters) instead of starting a new one.
+        on_episode: called with the episode count after each recorded episode (fault injection in tests).
+        max_consecutive_faults: episodes in a row ended by a simulator fault that stop the run
+            (:class:`~wnepo.faults.RunFault`).
     """
 
     def __init__(self, run_dir: Path, max_episodes: int, max_env_steps: int | None = None, logger=None,
-                 progress: bool = True):
+                 progress: bool = True, append: bool = False, on_episode=None, max_consecutive_faults: int = 10):
         if max_episodes <= 0:
             raise ValueError(f"budget.episodes must be > 0, got {max_episodes}")
         if max_env_steps is not None and max_env_steps <= 0:
@@ -48,9 +55,14 @@ class EpisodeRecorder:
         self.history: list[dict] = []
         self._pending: dict[int, list[TensorDictBase]] = {}
         self._start = time.perf_counter()
-        self._file = self.path.open("w", newline="")
+        self._steps_at_start = 0
+        self.on_episode = on_episode
+        self.faults = FaultCounter("episodes ended by a simulator fault", max_consecutive_faults, warn=False)
+        append = append and self.path.exists()
+        self._file = self.path.open("a" if append else "w", newline="")
         self._writer = csv.DictWriter(self._file, fieldnames=CURVE_FIELDS)
-        self._writer.writeheader()
+        if not append:
+            self._writer.writeheader()
         self._bar = tqdm(total=max_episodes, unit="ep", desc="train", disable=not progress, dynamic_ncols=True)
 
     @property
@@ -76,7 +88,13 @@ class EpisodeRecorder:
         elapsed = max(time.perf_counter() - self._start, 1e-9)
         self._bar.update(1)
         self._bar.set_postfix(ret=f"{metrics.return_:.1f}", dist=f"{metrics.distance_m:.2f}m",
-                              sps=f"{self.env_steps / elapsed:.0f}", src=source, refresh=False)
+                              sps=f"{(self.env_steps - self._steps_at_start) / elapsed:.0f}", src=source,
+                              refresh=False)
+        if self.logger is not None and metrics.fault:
+            self.logger.log_scalar("train/sim_faults", float(self.faults.total + 1), step=self.episodes)
+        self.faults.record(not metrics.fault, f"episode {self.episodes} (step {metrics.steps})")
+        if self.on_episode is not None:
+            self.on_episode(self.episodes)
         return metrics
 
     def record_batch(self, batch: TensorDictBase, source: str = "policy") -> list[EpisodeMetrics]:
@@ -101,6 +119,26 @@ class EpisodeRecorder:
                 if not self.exhausted:
                     finished.append(self.record_episode(episode, source=source))
         return finished
+
+    def drop_pending(self) -> None:
+        """Forget the unfinished episodes (their collector was rebuilt and will not finish them)."""
+        self._pending.clear()
+
+    def state_dict(self) -> dict:
+        """Counters, the rows so far and the pending partial episodes, as tensors and plain data."""
+        return {"episodes": self.episodes, "env_steps": self.env_steps, "history": [dict(r) for r in self.history],
+                "faults": [self.faults.total, self.faults.consecutive],
+                "pending": {int(k): [tensordict_to_plain(p) for p in parts] for k, parts in self._pending.items()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Inverse of :meth:`state_dict` (``curve.csv`` must already be cut back to ``state``'s rows)."""
+        self.episodes, self.env_steps = int(state["episodes"]), int(state["env_steps"])
+        self.history = [dict(r) for r in state["history"]]
+        self.faults.total, self.faults.consecutive = (int(v) for v in state["faults"])
+        self._pending = {int(k): [tensordict_from_plain(p) for p in parts] for k, parts in state["pending"].items()}
+        self._steps_at_start = self.env_steps
+        self._bar.reset(total=self.max_episodes)
+        self._bar.update(self.episodes)
 
     def close(self) -> None:
         self._bar.close()

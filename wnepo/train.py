@@ -5,9 +5,11 @@ by default, or ``multirun/DATE/TIME/ALGO_ENV_sSEED`` for a sweep):
 
 * ``results.json``: ``algo``, ``env``, ``seed``, ``episodes``, ``env_steps`` (every training interaction with
   the simulator, controller rollouts included, evaluation excluded) and the evaluation summary
-  ``eval_{return,distance_m,steps,effort}_{mean,std}``, ``eval_fall_rate``; no wall-clock figures;
+  ``eval_{return,distance_m,steps,effort}_{mean,std}``, ``eval_fall_rate``, ``eval_faults``; no wall-clock
+  figures;
 * ``timing.json``: wall-clock seconds of training and evaluation;
-* ``curve.csv``: one row per training episode (episode, env_steps, source, return, distance_m, steps, ...);
+* ``curve.csv``: one row per training episode (episode, env_steps, source, return, distance_m, steps, effort,
+  fell, fault);
 * ``eval_trials.csv``: one row per evaluation trial;
 * ``curve.png``: the learning curve;
 * ``walk.csv``: a step-by-step trace of one evaluation walk (actions, torques, torso x/y/z, vx, foot contact
@@ -17,7 +19,9 @@ by default, or ``multirun/DATE/TIME/ALGO_ENV_sSEED`` for a sweep):
   eta, kl`` (``episodes``/``env_steps`` cumulative at the iteration's end, ``eta`` the dual variable and
   ``kl`` the KL divergence of the controller update; any value may be left empty);
 * ``imitation.csv`` (methods that imitate controllers): one row per imitation epoch, ``iteration, epoch, rmse``;
-* ``logs/``: the TorchRL logger's output (CSV by default); ``checkpoints/final.pt``; ``.hydra/``: the config.
+* ``logs/``: the TorchRL logger's output (CSV by default); ``checkpoints/final.pt``, the periodic
+  ``checkpoints/ckpt_NNNNNN.pt`` that ``resume`` continues from (:mod:`wnepo.checkpoint`); ``.hydra/``: the
+  config.
 
 ``wnepo-report`` (:mod:`wnepo.report`) reads these files; the column lists are also
 ``wnepo.report.ITERATIONS_FIELDS`` and ``IMITATION_FIELDS``.
@@ -26,6 +30,9 @@ by default, or ``multirun/DATE/TIME/ALGO_ENV_sSEED`` for a sweep):
 from __future__ import annotations
 
 import json
+import logging
+import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -35,11 +42,16 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from wnepo.algos import RunContext, algorithm_class
+from wnepo.checkpoint import Checkpointer, CheckpointError, RunInterrupted
+from wnepo.checkpoint.signals import StopRequest
 from wnepo.evaluate import MAX_EVAL_STEPS, evaluate_policy, write_trials_csv
+from wnepo.faults import RunFault
 from wnepo.metrics import summarize
 from wnepo.plots import plot_learning_curve
 from wnepo.recording import EpisodeRecorder
 from wnepo.render import GLUnavailableError, configure_gl, record_walk, video_fps, write_trace_csv, write_video
+
+log = logging.getLogger(__name__)
 
 
 class ConfigError(ValueError):
@@ -50,7 +62,12 @@ def validate_config(cfg: DictConfig) -> None:
     """Checks that must pass before any env is built; each failure names the key and what is allowed."""
     from wnepo.algos import algo_names
     from wnepo.envs import ENV_NAMES
+    from wnepo.schema import check_config
 
+    check_targets(cfg)
+    if cfg.get("algo") is not None and cfg.algo.get("name") not in algo_names():
+        raise ConfigError(f"algo.name={cfg.algo.get('name')!r} is unknown; valid: {', '.join(algo_names())}")
+    check_config(cfg)
     if cfg.env.name not in ENV_NAMES:
         raise ConfigError(f"env.name={cfg.env.name!r} is unknown; valid: biped, biped_mathworks, or a "
                           f"dm_control task such as walker-walk (all: {', '.join(ENV_NAMES)})")
@@ -67,6 +84,26 @@ def validate_config(cfg: DictConfig) -> None:
         raise ConfigError(f"eval.trials={cfg.eval.trials!r} must be an integer > 0")
     if not isinstance(cfg.collector.frames_per_batch, int) or cfg.collector.frames_per_batch <= 0:
         raise ConfigError(f"collector.frames_per_batch={cfg.collector.frames_per_batch!r} must be an integer > 0")
+    from wnepo.collectors.backends import validate_collector_config
+
+    validate_collector_config(cfg.collector)  # backend, num_workers, fast, ray
+    if cfg.faults.max_consecutive < 1:
+        raise ConfigError(f"faults.max_consecutive={cfg.faults.max_consecutive!r} must be an integer >= 1")
+    if cfg.checkpoint.every < 0:
+        raise ConfigError(f"checkpoint.every={cfg.checkpoint.every!r} must be an integer >= 0 (0: only on a signal)")
+    if cfg.checkpoint.keep < 1:
+        raise ConfigError(f"checkpoint.keep={cfg.checkpoint.keep!r} must be an integer >= 1")
+    kill_at = cfg.debug.get("sigkill_at_episode")
+    if kill_at is not None and kill_at < 1:
+        raise ConfigError(f"debug.sigkill_at_episode={kill_at!r} must be an episode number >= 1 or null")
+    if cfg.device not in ("cpu", "cuda") and not str(cfg.device).startswith("cuda:"):
+        raise ConfigError(f"device={cfg.device!r} is unknown; valid: cpu, cuda, cuda:N")
+    if cfg.deterministic and int(cfg.collector.get("num_workers", 1)) != 1:
+        raise ConfigError(f"collector.num_workers={cfg.collector.num_workers} must be 1 with deterministic=true: "
+                          f"worker processes deliver their batches in a varying order")
+    if cfg.deterministic and cfg.algo.get("time_limit_s") is not None:
+        raise ConfigError(f"algo.time_limit_s={cfg.algo.time_limit_s} must be null with deterministic=true: a "
+                          f"wall-clock limit stops runs at varying points")
     if cfg.logger.backend not in ("csv", "tensorboard", "wandb", "none"):
         raise ConfigError(f"logger.backend={cfg.logger.backend!r} is unknown; valid: csv, tensorboard, wandb, none")
     algorithm_class(cfg.algo.name).validate_config(cfg)
@@ -77,6 +114,23 @@ def validate_config(cfg: DictConfig) -> None:
         make_env(cfg.env.name, **(OmegaConf.to_container(cfg.env.options, resolve=True) or {})).close()
     except (ValueError, TypeError) as err:
         raise ConfigError(f"env.options: {err}") from err
+
+
+#: Packages whose classes a ``_target_`` in the job config may name. wnepo builds its objects itself and
+#: instantiates nothing from the config; a ``_target_`` elsewhere would be a class some other code could be
+#: made to import and call, so it is refused. (Hydra's own ``hydra.launcher._target_`` is not job config.)
+ALLOWED_TARGET_PACKAGES = ("wnepo.", "torchrl.")
+
+
+def check_targets(cfg: DictConfig, path: str = "") -> None:
+    """Refuse any ``_target_`` outside :data:`ALLOWED_TARGET_PACKAGES` in the job config."""
+    for key, value in (cfg.items() if isinstance(cfg, DictConfig) else []):
+        where = f"{path}.{key}" if path else str(key)
+        if key == "_target_" and not str(value).startswith(ALLOWED_TARGET_PACKAGES):
+            raise ConfigError(f"{where}={value!r} is not allowed: a _target_ may only name a class of "
+                              f"{' or '.join(p.rstrip('.') for p in ALLOWED_TARGET_PACKAGES)}")
+        if isinstance(value, DictConfig):
+            check_targets(value, where)
 
 
 def make_logger(cfg: DictConfig, run_dir: Path):
@@ -110,19 +164,106 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
 
 
+def configure_determinism(cfg: DictConfig) -> None:
+    """``deterministic=true``: deterministic torch kernels, one intra-op thread, and a configuration whose
+    collection order is fixed (one worker, no wall-clock time limit). Same seed, config and machine then give
+    byte-identical ``results.json`` and ``curve.csv``; every run is seeded either way."""
+    if not bool(cfg.deterministic):
+        return
+    torch.use_deterministic_algorithms(True)
+    torch.set_num_threads(1)
+
+
+def resume_directory(cfg: DictConfig, run_dir: Path) -> Path | None:
+    """The run directory to continue: ``resume=true`` the command's own (``hydra.run.dir``), ``resume=PATH``
+    that path; None for a fresh run."""
+    resume = cfg.get("resume", False)
+    if resume is None or resume is False:
+        return None
+    if resume is True:
+        return Path(run_dir)
+    if isinstance(resume, str) and resume:
+        path = Path(resume)
+        if not path.is_dir():
+            raise ConfigError(f"resume={resume!r}: no such run directory (valid: true, false or a run directory)")
+        return path
+    raise ConfigError(f"resume={resume!r} must be true, false or the path of a run directory")
+
+
+#: Keys a resumed run takes from its command line rather than from the checkpoint's config.
+COMMAND_LINE_KEYS = ("resume", "progress", "debug")
+
+
+def config_to_resume(cfg: DictConfig, payload: dict) -> DictConfig:
+    """The checkpoint's config with :data:`COMMAND_LINE_KEYS` from ``cfg``; other differences are logged."""
+    saved = OmegaConf.create(payload["config"])
+    mine = OmegaConf.to_container(cfg, resolve=True)
+    theirs = OmegaConf.to_container(saved, resolve=True)
+    changed = sorted(k for k in set(mine) | set(theirs) if k not in COMMAND_LINE_KEYS and mine.get(k) != theirs.get(k))
+    if changed:
+        log.warning("resume: the run continues with its checkpoint's config; the command line differs in: %s",
+                    ", ".join(changed))
+    for key in COMMAND_LINE_KEYS:
+        if key in cfg:
+            OmegaConf.update(saved, key, OmegaConf.to_container(cfg, resolve=True)[key], force_add=True)
+    return saved
+
+
+def _kill_hook(cfg: DictConfig):
+    """``debug.sigkill_at_episode=N``: the process kills itself (SIGKILL, no clean-up) after recording episode
+    N, for the tests that resume a killed run."""
+    at = (cfg.get("debug") or {}).get("sigkill_at_episode")
+    if at is None:
+        return None
+
+    def hook(episodes: int) -> None:
+        if episodes == int(at):
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    return hook
+
+
 def run_training(cfg: DictConfig, run_dir: Path) -> dict:
-    """Train, evaluate and write the run directory; returns the content of ``results.json``."""
+    """Train, evaluate and write the run directory; returns the content of ``results.json``.
+
+    With ``resume`` set, the run continues from the newest usable checkpoint of the run directory it names.
+    """
+    resume_dir = resume_directory(cfg, run_dir)
+    payload = checkpoint_path = None
+    if resume_dir is not None:
+        run_dir = resume_dir
+        payload, checkpoint_path = Checkpointer(run_dir, every=0).load_any()
+        cfg = config_to_resume(cfg, payload)
     validate_config(cfg)
+    configure_determinism(cfg)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     seed_everything(int(cfg.seed))
+    checkpointer = Checkpointer(run_dir, every=int(cfg.checkpoint.every), keep=int(cfg.checkpoint.keep),
+                                config=OmegaConf.to_yaml(cfg, resolve=True))
+    if payload is not None:
+        checkpointer.check(payload, checkpoint_path, cfg.algo.name)
     logger = make_logger(cfg, run_dir)
     timing = {}
-    with EpisodeRecorder(run_dir, int(cfg.budget.episodes), cfg.budget.env_steps, logger=logger,
-                         progress=bool(cfg.progress)) as recorder:
+    with StopRequest() as stop, EpisodeRecorder(
+            run_dir, int(cfg.budget.episodes), cfg.budget.env_steps, logger=logger, progress=bool(cfg.progress),
+            append=payload is not None, on_episode=_kill_hook(cfg),
+            max_consecutive_faults=int(cfg.faults.max_consecutive)) as recorder:
         algo = build_algorithm(cfg, run_dir, recorder, logger)
+        algo.run.checkpointer, checkpointer.stop = checkpointer, stop
+        if payload is not None:
+            algo.run.resuming = True
+            message = checkpointer.restore(payload, checkpoint_path, algo, recorder)
+            print(f"wnepo-train: {message}", file=sys.stderr, flush=True)
         start = time.perf_counter()
-        algo.train()
+        try:
+            algo.train()
+        except RunFault as err:
+            path = algo.save_checkpoint(run_dir / "checkpoints" / "fault.pt")
+            last = checkpointer.last_path.name if checkpointer.last_path else "none yet"
+            raise RunFault(f"{err} (episode {recorder.episodes}, env step {recorder.env_steps}); the state at the "
+                           f"fault is in {path}, the last periodic checkpoint is {last} (resume=true continues "
+                           f"from it)") from err
         timing["train_s"] = time.perf_counter() - start
     algo.save_checkpoint(run_dir / "checkpoints" / "final.pt")
 
@@ -185,13 +326,25 @@ def _hydra_main(cfg: DictConfig) -> None:
     except ConfigError as err:
         print(f"wnepo-train: {err}", file=sys.stderr)
         sys.exit(2)
+    except CheckpointError as err:
+        print(f"wnepo-train: {err}", file=sys.stderr)
+        sys.exit(1)
+    except RunInterrupted as err:
+        print(f"wnepo-train: {err}", file=sys.stderr)
+        sys.exit(err.exit_status)
+    except RunFault as err:
+        print(f"wnepo-train: stopped: {err}", file=sys.stderr)
+        sys.exit(1)
     print(json.dumps({k: results[k] for k in ("algo", "env", "episodes", "eval_distance_m_mean",
                                               "eval_return_mean", "eval_fall_rate")}))
 
 
 def main() -> None:
     """Console-script entry point (``wnepo-train``)."""
+    from wnepo.overrides import preflight
+
     configure_gl()
+    preflight(sys.argv[1:])
     _hydra_main()
 
 

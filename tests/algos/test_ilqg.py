@@ -300,7 +300,10 @@ def test_checkpoint_round_trip_restores_controllers_priors_and_step_state(tmp_pa
         algo.trainer.step(algo.envs)
     path = algo.save_checkpoint(tmp_path / "ck.pt")
     state = torch.load(path, weights_only=True)["state"]
-    assert all(isinstance(v, torch.Tensor) for v in state.values())
+    # the trainer's entries are tensors; the run's extras are the envs' runtime state and the logs (JSON)
+    assert all(isinstance(v, torch.Tensor) for k, v in state.items() if k not in ("runtime", "history"))
+    assert isinstance(state["history"], str)
+    assert len(state["runtime"]["envs"]) == len(algo.envs) + len(algo.deterministic_envs or [])
     fresh = build(tmp_path / "b")
     fresh.load_checkpoint(path)
     for a, b in zip(algo.trainer.conditions, fresh.trainer.conditions, strict=True):

@@ -29,6 +29,9 @@ class RunContext:
         run_dir: the run directory (Hydra's output dir).
         recorder: records training episodes and owns the budget.
         logger: a TorchRL logger, or None.
+        summary: method-specific entries of ``results.json``.
+        checkpointer: the run's :class:`~wnepo.checkpoint.Checkpointer`, or None (no checkpoints).
+        resuming: whether this run continues from a checkpoint (its logs are appended to, not restarted).
     """
 
     cfg: DictConfig
@@ -36,6 +39,19 @@ class RunContext:
     recorder: EpisodeRecorder
     logger: Any = None
     summary: dict = field(default_factory=dict)
+    checkpointer: Any = None
+    resuming: bool = False
+
+    @property
+    def max_consecutive_faults(self) -> int:
+        """``faults.max_consecutive``: faults of one kind in a row that stop the run (:mod:`wnepo.faults`)."""
+        return int((self.cfg.get("faults") or {}).get("max_consecutive", 10))
+
+    def boundary(self, algo: Algorithm) -> None:
+        """Called by a method at the end of each of its iterations, where its state is whole: the
+        checkpointer writes a checkpoint when one is due, and stops the run when a signal asked it to."""
+        if self.checkpointer is not None:
+            self.checkpointer.boundary(algo, self.recorder)
 
     @property
     def env_options(self) -> dict:

@@ -22,6 +22,7 @@ noise-free reward and distance, η, ν, λ, KL(p ‖ π) per iteration), ``ilqg_
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import math
 from collections.abc import Callable
@@ -41,6 +42,7 @@ from wnepo.algos.ilqg import (
     _is_int,
     _is_number,
     controller_row,
+    open_log,
     plot_fig4,
     validate_ilqg_config,
 )
@@ -55,6 +57,7 @@ from wnepo.buffers import (
     fifo_replay_buffer,
     weighted_replay_buffer,
 )
+from wnepo.checkpoint.plain import dataclasses_from_json, dataclasses_to_json
 from wnepo.gps.badmm import NU_SCHEDULES, TARGET_FORMS
 from wnepo.gps.trainer import BADMMTrainer, GPSIterationLog, NonFinitePolicyError, buffer_contents, settings_from_config
 from wnepo.report import IMITATION_FIELDS
@@ -204,23 +207,27 @@ class Guidance:
         normalizer: its observation normaliser (updated before each policy step when ``algo.obs_norm.enabled``).
         buffer: the policy's training set, or None to build the method's own (:func:`_policy_buffer`).
         weighted: with ``buffer=None``, build the weighted buffer rather than the FIFO one.
+        algorithm: the method this guidance belongs to: its checkpoints are written at iteration boundaries
+            and on a fault.
     """
 
     def __init__(self, cfg: DictConfig, run: RunContext, actor, normalizer, buffer=None, *, weighted: bool = False,
-                 save_checkpoint=None):
+                 algorithm=None):
         self.cfg, self.run = cfg, run
-        self.save_checkpoint = save_checkpoint
+        self.algorithm = algorithm
         self.setup = ControllerSetup.from_config(cfg, run)
         a = cfg.algo
         policy_envs = None
         if a.badmm.evaluate_policy:
             policy_envs = [run.make_env(seed_offset=2001 + i, condition=i, **self.setup.env_extra)
                            for i in range(self.setup.num_conditions)]
+        self.owns_buffer = buffer is None
         self.buffer = buffer if buffer is not None else _policy_buffer(cfg, self.setup.horizon, weighted)
         use_norm = bool(a.obs_norm.enabled) if a.get("obs_norm") is not None else False
         self.trainer = BADMMTrainer(settings_from_config(a), self.setup.trainer, self.setup.envs, actor, self.buffer,
                                     policy_envs=policy_envs, deterministic_envs=self.setup.deterministic_envs,
-                                    normalizer=normalizer if use_norm else None, seed=int(cfg.seed))
+                                    normalizer=normalizer if use_norm else None, seed=int(cfg.seed),
+                                    max_consecutive_faults=run.max_consecutive_faults)
         self.history: list[GPSIterationLog] = []
         self._writer: IterationWriter | None = None
         self._imitation_file = None
@@ -252,6 +259,8 @@ class Guidance:
         while not recorder.exhausted:
             if not self.imitation_budget_left():
                 return "imitation budget"
+            if self.history:
+                self.run.boundary(self.algorithm)
             entry = self.iterate("imitation")
             if entry is None:
                 return None
@@ -267,8 +276,8 @@ class Guidance:
                                       stop=lambda: recorder.exhausted, imitate=imitate)
         except NonFinitePolicyError as err:
             path = Path(self.run.run_dir) / "checkpoints" / "fault.pt"
-            if self.save_checkpoint is not None:
-                self.save_checkpoint(path)
+            if self.algorithm is not None:
+                self.algorithm.save_checkpoint(path)
             else:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 torch.save({"algo": self.cfg.algo.name, "state": self.state_dict()}, path)
@@ -296,11 +305,14 @@ class Guidance:
     def _open(self) -> None:
         run_dir = Path(self.run.run_dir)
         (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-        self._writer = IterationWriter(run_dir, GPS_FIELDS, logger=self.run.logger, prefix=self.cfg.algo.name)
+        append = self.run.resuming
+        self._writer = IterationWriter(run_dir, GPS_FIELDS, logger=self.run.logger, prefix=self.cfg.algo.name,
+                                       append=append)
         self._writer.__enter__()
-        self._imitation_file = (run_dir / "imitation.csv").open("w", newline="")
+        self._imitation_file, header = open_log(run_dir / "imitation.csv", append)
         self._imitation = csv.DictWriter(self._imitation_file, fieldnames=IMITATION_FIELDS)
-        self._imitation.writeheader()
+        if header:
+            self._imitation.writeheader()
 
     def close(self) -> None:
         """Closes the logs and draws ``fig4.png`` and ``fig5.png``."""
@@ -340,10 +352,22 @@ class Guidance:
         self._imitation_file.flush()
 
     def state_dict(self) -> dict:
-        return {"badmm": self.trainer.state_dict()}
+        """The BADMM trainer's state, the controller envs' runtime state, the iteration logs and the switch;
+        the policy's buffer when it is the method's own (WNEPO's D is saved by WE-PPO)."""
+        state = {"badmm": self.trainer.state_dict(), "guidance.runtime": self.setup.runtime_state_dict(),
+                 "guidance.history": dataclasses_to_json(self.history), "guidance.switch": json.dumps(self.switch)}
+        if self.owns_buffer:
+            state["guidance.buffer"] = self.buffer.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         self.trainer.load_state_dict(state["badmm"])
+        if "guidance.runtime" in state:
+            self.setup.load_runtime_state_dict(state["guidance.runtime"])
+            self.history = dataclasses_from_json(GPSIterationLog, state["guidance.history"])
+            self.switch = json.loads(state["guidance.switch"])
+        if "guidance.buffer" in state:
+            self.buffer.load_state_dict(state["guidance.buffer"])
 
 
 def plot_imitation(history: list[GPSIterationLog], path: Path, title: str = "") -> Path:
@@ -384,8 +408,7 @@ class GPSAlgorithm(Algorithm):
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
         self.actor, self.normalizer = build_actor(cfg, run)
-        self.guidance = Guidance(cfg, run, self.actor, self.normalizer, weighted=self.weighted,
-                                 save_checkpoint=self.save_checkpoint)
+        self.guidance = Guidance(cfg, run, self.actor, self.normalizer, weighted=self.weighted, algorithm=self)
 
     def train(self) -> None:
         recorder = self.run.recorder
@@ -393,6 +416,8 @@ class GPSAlgorithm(Algorithm):
         try:
             while not recorder.exhausted and (max_iterations is None or
                                               self.guidance.trainer.iteration < max_iterations):
+                if self.guidance.history:
+                    self.run.boundary(self)
                 if self.guidance.iterate("imitation") is None:
                     break
         finally:
@@ -428,23 +453,28 @@ class GPSPPOAlgorithm(PPOAlgorithm):
 
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
-        self.guidance = Guidance(cfg, run, self.actor, self.normalizer, save_checkpoint=self.save_checkpoint)
+        self.guidance = Guidance(cfg, run, self.actor, self.normalizer, algorithm=self)
         self.guidance.switch = dict(NO_SWITCH)
+        self.phase = "imitation"
 
     def train(self) -> None:
-        try:
-            reason = self.guidance.imitate_until(lambda entry: entry.controllers.converged)
-        finally:
-            self.guidance.close()
-        self.run.summary.update(self.guidance.switch)
-        if reason is not None:
+        if self.phase == "imitation":  # a run resumed in the PPO phase goes on with PPO
+            try:
+                reason = self.guidance.imitate_until(lambda entry: entry.controllers.converged)
+            finally:
+                self.guidance.close()
+            self.run.summary.update(self.guidance.switch)
+            if reason is None:
+                return
+            self.phase = "ppo"
             self.guidance.switch = self.guidance.switch_record(reason)
             self.run.summary.update(self.guidance.switch)
-            super().train()
+        super().train()
 
     def state_dict(self) -> dict:
-        return {**super().state_dict(), **self.guidance.state_dict()}
+        return {**super().state_dict(), **self.guidance.state_dict(), "phase": self.phase}
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
         self.guidance.load_state_dict(state)
+        self.phase = str(state.get("phase", "imitation"))

@@ -5,7 +5,8 @@ own time-varying linear-Gaussian controller p(u_t | x_t) = N(K_t x_t + k_t, C_t)
 state (the env's ``"state"``, 24 values), their own dynamics and their own GMM prior. One iteration k:
 
 1. **Rollouts** — ``algo.samples_per_condition`` (M) episodes per condition with the current stochastic
-   controllers, through TorchRL ``env.rollout`` of the :class:`~wnepo.control.LinearGaussianController`;
+   controllers: the data of TorchRL's ``env.rollout`` of the :class:`~wnepo.control.LinearGaussianController`,
+   on the fast path of :func:`wnepo.collectors.controller_rollouts` (``collector.backend``, ``collector.fast``);
    each is a training episode recorded with ``source="controller"``, and the loop stops when the budget
    (``run.recorder.exhausted``) is spent, even mid-iteration (a partial iteration is not used).
 2. **Dynamics** — ``control.dynamics=fitted`` (the paper's): the condition's GMM prior is updated with the
@@ -71,9 +72,9 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from wnepo.algos.base import Algorithm, RunContext
+from wnepo.checkpoint.plain import dataclasses_from_json, dataclasses_to_json
 from wnepo.control import (
     DynamicsPriorGMM,
-    GaussianMixture,
     LinearGaussianController,
     LinearGaussianDynamics,
     PolicyTerm,
@@ -85,6 +86,7 @@ from wnepo.control import (
 )
 from wnepo.control.biped_cost import BipedCost, BipedShaping
 from wnepo.control.mujoco_dynamics import ControlStepModel, known_dynamics
+from wnepo.envs.runtime_state import capture_env_state, restore_env_state
 from wnepo.report import ITERATIONS_FIELDS
 
 log = logging.getLogger(__name__)
@@ -463,27 +465,22 @@ class ILQGTrainer:
         """
         if len(envs) != len(self.conditions):
             raise ValueError(f"need one env per condition ({len(self.conditions)}), got {len(envs)}")
-        out = []
-        for env, state in zip(envs, self.conditions, strict=True):
-            episodes = []
-            for _ in range(self.settings.samples_per_condition):
-                if stop is not None and stop():
-                    return None
-                with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-                    episode = env.rollout(self.horizon, state.controller, break_when_any_done=True)
-                if record is not None:
-                    record(episode)
-                episodes.append(episode)
-            out.append(episodes)
-        return out
+        from wnepo.collectors import controller_rollouts
+
+        # the fast path gives env.rollout(break_when_any_done=True)'s data; rollout_options: collector.backend
+        with set_exploration_type(ExplorationType.RANDOM):
+            return controller_rollouts(envs, [s.controller for s in self.conditions],
+                                       self.settings.samples_per_condition, self.horizon, record=record, stop=stop,
+                                       **getattr(self, "rollout_options", {}))
 
     def deterministic_rollouts(self, envs: Sequence[Any]) -> list[TensorDictBase]:
         """One noise-free rollout (the mean action) of each condition's controller."""
-        out = []
-        for env, state in zip(envs, self.conditions, strict=True):
-            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-                out.append(env.rollout(self.horizon, state.controller, break_when_any_done=True))
-        return out
+        from wnepo.collectors import controller_rollouts
+
+        options = {k: v for k, v in getattr(self, "rollout_options", {}).items() if k == "fast"}
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            out = controller_rollouts(envs, [s.controller for s in self.conditions], 1, self.horizon, **options)
+        return [episodes[0] for episodes in out]
 
     # -------------------------------------------------------------------------------------- update
 
@@ -702,12 +699,8 @@ class ILQGTrainer:
             if c.cost is not None:
                 for name in ("C", "c", "c0"):
                     out[p + f"cost.{name}"] = getattr(c.cost, name)
-            if c.prior is not None and c.prior.gmm is not None:
-                out[p + "prior.points"] = torch.cat(c.prior.points)
-                out[p + "prior.lengths"] = torch.tensor([len(a) for a in c.prior.points])
-                out[p + "prior.initial_states"] = c.prior.initial_states
-                for name in ("weights", "means", "covs"):
-                    out[p + f"prior.gmm.{name}"] = getattr(c.prior.gmm, name)
+            if c.prior is not None:
+                out.update({p + f"prior.{k}": v for k, v in c.prior.state_dict().items()})
         return out
 
     def load_state_dict(self, state: dict) -> None:
@@ -738,12 +731,13 @@ class ILQGTrainer:
                 )
             if p + "cost.C" in state:
                 c.cost = QuadraticCost(*(state[p + f"cost.{n}"] for n in ("C", "c", "c0")))
-            if c.prior is not None and p + "prior.points" in state:
-                points = tuple(torch.split(state[p + "prior.points"], state[p + "prior.lengths"].tolist()))
-                gmm = GaussianMixture(*(state[p + f"prior.gmm.{n}"] for n in ("weights", "means", "covs")))
-                c.prior = dataclasses.replace(
-                    c.prior, points=points, initial_states=state[p + "prior.initial_states"], gmm=gmm
-                )
+            if c.prior is not None:
+                c.prior = c.prior.with_state(_with_prefix(state, p + "prior."))
+
+
+def _with_prefix(state: dict, prefix: str) -> dict:
+    """The entries of ``state`` whose key starts with ``prefix``, the prefix removed."""
+    return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
 
 
 # ---------------------------------------------------------------------------------------------- the app's method
@@ -817,6 +811,12 @@ def controller_row(entry: IterationLog, recorder) -> dict:
     return row
 
 
+def open_log(path: Path, append: bool):
+    """``(file, needs_header)``: ``path`` opened to append to (a resumed run's existing log) or anew."""
+    append = append and path.exists() and path.stat().st_size > 0
+    return path.open("a" if append else "w", newline=""), not append
+
+
 class IterationWriter:
     """Writes ``iterations.csv`` (one row per iteration) and ``ilqg_conditions.csv`` (one per iteration and
     condition) as iterations finish, flushed each time, and logs the numeric columns as ``PREFIX/<column>``.
@@ -828,19 +828,23 @@ class IterationWriter:
         prefix: the logger's scalar prefix (the method's name).
     """
 
-    def __init__(self, run_dir: Path, extra_fields: Sequence[str], *, logger=None, prefix: str = "ilqg"):
+    def __init__(self, run_dir: Path, extra_fields: Sequence[str], *, logger=None, prefix: str = "ilqg",
+                 append: bool = False):
         self.run_dir = Path(run_dir)
         self.fields = (*ITERATIONS_FIELDS, *extra_fields)
         self.logger = logger
         self.prefix = prefix
+        self.append = append
 
     def __enter__(self) -> IterationWriter:
-        self._f_it = (self.run_dir / "iterations.csv").open("w", newline="")
-        self._f_c = (self.run_dir / "ilqg_conditions.csv").open("w", newline="")
+        self._f_it, it_header = open_log(self.run_dir / "iterations.csv", self.append)
+        self._f_c, c_header = open_log(self.run_dir / "ilqg_conditions.csv", self.append)
         self._it = csv.DictWriter(self._f_it, fieldnames=self.fields, extrasaction="ignore")
         self._c = csv.DictWriter(self._f_c, fieldnames=CONDITION_FIELDS)
-        self._it.writeheader()
-        self._c.writeheader()
+        if it_header:
+            self._it.writeheader()
+        if c_header:
+            self._c.writeheader()
         return self
 
     def __exit__(self, *exc) -> None:
@@ -952,6 +956,21 @@ class ControllerSetup:
     generator: torch.Generator
     trainer: ILQGTrainer
 
+    def runtime_state_dict(self) -> dict:
+        """What a resumed run needs besides the trainer's state: the noise generator's state and the
+        simulator state of every env (their random draws of initial states and contact parameters)."""
+        envs = [*self.envs, *(self.deterministic_envs or [])]
+        return {"generator": self.generator.get_state(), "envs": [capture_env_state(env) for env in envs]}
+
+    def load_runtime_state_dict(self, state: dict) -> None:
+        """Inverse of :meth:`runtime_state_dict`."""
+        self.generator.set_state(state["generator"])
+        envs = [*self.envs, *(self.deterministic_envs or [])]
+        if len(state["envs"]) != len(envs):
+            raise ValueError(f"the checkpoint holds {len(state['envs'])} controller envs, this run has {len(envs)}")
+        for env, env_state in zip(envs, state["envs"], strict=True):
+            restore_env_state(env, env_state)
+
     @classmethod
     def from_config(cls, cfg: DictConfig, run: RunContext) -> ControllerSetup:
         """Envs, cost, PD-stance initial controllers and the trainer from ``cfg.algo`` and ``cfg.control``."""
@@ -995,6 +1014,9 @@ class ControllerSetup:
             nominal.close()
         trainer = ILQGTrainer(settings, cost, controllers, horizon, step_model=step_model, seed=int(cfg.seed),
                               controller_kwargs=controller_kwargs)
+        from wnepo.collectors.backends import rollout_options
+
+        trainer.rollout_options = rollout_options(cfg.get("collector"))  # collector.backend for the rollouts
         return cls(num_conditions, env_extra, envs, deterministic_envs, horizon, cost, generator, trainer)
 
 
@@ -1011,7 +1033,13 @@ class ILQGAlgorithm(Algorithm):
 
     @classmethod
     def validate_config(cls, cfg: DictConfig) -> None:
+        if _mpc_expert(cfg) is not None:
+            return _mpc_expert(cfg).validate_config(cfg)
         validate_ilqg_config(cfg)
+
+    def __new__(cls, cfg: DictConfig, run: RunContext):
+        # `expert=mpc`: the receding-horizon iLQG expert runs instead (wnepo/algos/mpc_expert.py)
+        return _mpc_expert(cfg)(cfg, run) if cls is ILQGAlgorithm and _mpc_expert(cfg) else super().__new__(cls)
 
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
@@ -1032,8 +1060,13 @@ class ILQGAlgorithm(Algorithm):
         recorder = self.run.recorder
         max_iterations = a.get("iterations")
         run_dir = Path(self.run.run_dir)
-        with IterationWriter(run_dir, ILQG_FIELDS, logger=self.run.logger, prefix="ilqg") as writer:
-            while not recorder.exhausted and (max_iterations is None or self.trainer.iteration < max_iterations):
+        with IterationWriter(run_dir, ILQG_FIELDS, logger=self.run.logger, prefix="ilqg",
+                             append=self.run.resuming) as writer:
+            converged = bool(self.history) and bool(self.history[-1].converged) and a.stop_when_converged
+            while not converged and not recorder.exhausted and (max_iterations is None
+                                                                or self.trainer.iteration < max_iterations):
+                if self.history:
+                    self.run.boundary(self)
                 entry = self.trainer.step(
                     self.envs,
                     record=lambda td: recorder.record_episode(td, source="controller"),
@@ -1063,10 +1096,26 @@ class ILQGAlgorithm(Algorithm):
         return self.trainer.conditions[i].controller, {"condition": i, **self.env_extra}
 
     def state_dict(self) -> dict:
-        return self.trainer.state_dict()
+        """The trainer's state (controllers, dynamics, priors, η), the envs' and generator's runtime state and
+        the iteration logs (JSON)."""
+        return {**self.trainer.state_dict(), "runtime": self.setup.runtime_state_dict(),
+                "history": dataclasses_to_json(self.history)}
 
     def load_state_dict(self, state: dict) -> None:
         self.trainer.load_state_dict(state)
+        if "runtime" in state:
+            self.setup.load_runtime_state_dict(state["runtime"])
+        if "history" in state:
+            self.history = dataclasses_from_json(IterationLog, state["history"])
+
+
+def _mpc_expert(cfg: DictConfig):
+    """The MPC expert's algorithm class when ``cfg.expert.name == "mpc"``, else None."""
+    if cfg.get("expert") is None or cfg.expert.get("name", "lqr") != "mpc":
+        return None
+    from wnepo.algos.mpc_expert import MPCExpertAlgorithm
+
+    return MPCExpertAlgorithm
 
 
 def plot_fig4(history: Sequence[IterationLog], path: Path, title: str = "",

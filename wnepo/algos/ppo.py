@@ -1,12 +1,13 @@
 """``algo=ppo``: PPO-clip (§3.2.3, Schulman et al. 2017 [28]) from TorchRL parts, on-policy.
 
-Each iteration collects with a TorchRL ``Collector`` (or a ``MultiSyncCollector`` with one env per worker,
-``collector.num_workers > 1``) until at least ``algo.episodes_per_iteration`` episodes have ended and
-``algo.steps_per_iteration`` steps (never fewer than one mini-batch) have been taken, then runs
-``algo.epochs`` epochs of ``ClipPPOLoss`` over shuffled mini-batches of ``algo.mini_batch_size`` (500,
-§4.1.2) transitions, recomputing ``GAE`` with the current critic at every epoch. Episodes in flight at the
-end of an iteration are bootstrapped with V(x) where they are cut, time-limit truncations are bootstrapped,
-falls (``terminated``) are terminal.
+Each iteration collects with the collector of ``collector.backend`` (:func:`wnepo.collectors.make_collector`:
+``collector.num_workers`` envs in this process, in worker processes or on Ray; with ``collector.fast=false``
+TorchRL's ``Collector``, or a ``MultiSyncCollector`` with one env per worker) until at least
+``algo.episodes_per_iteration`` episodes have ended and ``algo.steps_per_iteration`` steps (never fewer than one
+mini-batch) have been taken, then runs ``algo.epochs`` epochs of ``ClipPPOLoss`` over shuffled mini-batches of
+``algo.mini_batch_size`` (500, §4.1.2) transitions, recomputing ``GAE`` with the current critic at every epoch.
+Episodes in flight at the end of an iteration are bootstrapped with V(x) where they are cut, time-limit
+truncations are bootstrapped, falls (``terminated``) are terminal.
 
 Networks (:mod:`wnepo.policies`): the Gaussian policy N(μ(x), Σ(x)) of Eq. 5 with state-dependent mean and
 std and actions clamped to [-1, 1], and a separate critic, both with two hidden layers ``(300, 400)``;
@@ -29,12 +30,12 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
-from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
-from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from wnepo.algos.base import Algorithm, RunContext
+from wnepo.checkpoint.collector_state import collector_state, restore_collector_state
+from wnepo.faults import FaultCounter
 from wnepo.policies import LOG_PROB_KEY, GaussianActor, ObservationNormalizer, make_critic
 
 #: Loss-module outputs averaged over an iteration's mini-batches and logged as ``ppo/<name>``.
@@ -169,6 +170,9 @@ class PPOAlgorithm(Algorithm):
         self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=float(algo.lr_critic),
                                                  eps=float(algo.adam_eps))
         self.updates = 0
+        self._collector = None  # the collector while train() runs: its in-flight state is checkpointed
+        self._collector_state: dict | None = None  # a checkpoint's collector state, restored by train()
+        self.loss_faults = FaultCounter("non-finite PPO loss", run.max_consecutive_faults)
 
     @classmethod
     def validate_config(cls, cfg: DictConfig) -> None:
@@ -188,19 +192,12 @@ class PPOAlgorithm(Algorithm):
     # collection
 
     def _make_collector(self):
-        workers = int(self.cfg.collector.get("num_workers", 1))
-        frames = int(self.cfg.collector.frames_per_batch)
-        if workers > 1:
-            frames = max(frames - frames % workers, workers)
-            # Workers keep a private copy of the weights and see new ones only at update_policy_weights_().
-            collector = MultiSyncCollector([self.run.env_factory()] * workers, self.actor, frames_per_batch=frames,
-                                           total_frames=-1,
-                                           weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
-        else:
-            # The policy is feed-forward: it needs no env transform (TorchRL 0.15 would warn about InitTracker).
-            collector = Collector(self.run.env_factory(), self.actor, frames_per_batch=frames, total_frames=-1,
-                                  auto_register_policy_transforms=False)
-        collector.set_seed(int(self.cfg.seed))
+        from wnepo.collectors import make_collector
+
+        # collector.backend (local, process, ray) and collector.fast; the env factory is seeded so that the
+        # carrier a collector takes at construction is reproducible
+        seed = int(self.cfg.seed)
+        collector = make_collector(self.cfg.collector, self.run.env_factory(seed=seed), self.actor, seed=seed)
         # The collector reset its env when it was built, before the seed: without this reset the first
         # episode would start from an unseeded draw and runs with the same seed would differ.
         collector.reset()
@@ -215,6 +212,11 @@ class PPOAlgorithm(Algorithm):
         time_limit = self.cfg.algo.get("time_limit_s")
         start = time.perf_counter()
         collector = self._make_collector()
+        self._collector = collector
+        if self._collector_state is not None:
+            if not restore_collector_state(collector, self._collector_state):
+                recorder.drop_pending()
+            self._collector_state = None
         chunks: list[TensorDictBase] = []
         steps = episodes = 0
         out_of_time = False
@@ -236,9 +238,12 @@ class PPOAlgorithm(Algorithm):
                         if self.updates > updates and not recorder.exhausted:
                             self._after_iteration()
                     chunks, steps, episodes = [], 0, 0
+                    if not (last or recorder.exhausted):
+                        self.run.boundary(self)
                 if last or recorder.exhausted:  # _after_iteration may have spent the budget (wnepo's controllers)
                     break
         finally:
+            self._collector = None
             collector.shutdown()
         self.run.summary["policy_updates"] = self.updates
         if time_limit is not None:
@@ -267,6 +272,8 @@ class PPOAlgorithm(Algorithm):
             order = torch.randperm(flat.shape[0])
             for start in range(0, flat.shape[0] - mini_batch + 1, mini_batch):
                 out = self._step(flat[order[start:start + mini_batch]])
+                if out is None:
+                    continue
                 for key in LOGGED_LOSS_KEYS:
                     if key in out.keys():
                         totals[key] = totals.get(key, 0.0) + float(out[key].detach().mean())
@@ -291,12 +298,15 @@ class PPOAlgorithm(Algorithm):
         ``state_value`` ``(..., T, 1)``."""
         self.advantage(data)
 
-    def _step(self, mini_batch: TensorDictBase) -> TensorDictBase:
-        """One gradient step of both networks on a mini-batch with advantages; returns the loss outputs."""
+    def _step(self, mini_batch: TensorDictBase) -> TensorDictBase | None:
+        """One gradient step of both networks on a mini-batch with advantages; returns the loss outputs, or None
+        when the loss was not finite and the step was skipped (:class:`~wnepo.faults.FaultCounter`)."""
         out = self.loss(mini_batch)
         total = out["loss_objective"] + out["loss_critic"]
         if "loss_entropy" in out.keys():
             total = total + out["loss_entropy"]
+        if not self.loss_faults.record(bool(torch.isfinite(total)), f"update {self.updates + 1}"):
+            return None
         self.actor_optimizer.zero_grad(set_to_none=True)
         self.critic_optimizer.zero_grad(set_to_none=True)
         total.backward()
@@ -343,11 +353,13 @@ class PPOAlgorithm(Algorithm):
         return self.actor, {}
 
     def state_dict(self) -> dict:
-        """Actor (with the normaliser's statistics), critic, both optimisers, the normaliser and counters."""
+        """Actor (with the normaliser's statistics), critic, both optimisers, the normaliser and counters; while
+        :meth:`train` runs, also the collector's in-flight state (:mod:`wnepo.checkpoint.collector_state`)."""
         return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
                 "actor_optimizer": self.actor_optimizer.state_dict(),
                 "critic_optimizer": self.critic_optimizer.state_dict(),
-                "obs_normalizer": self.normalizer.state_dict(), "updates": self.updates}
+                "obs_normalizer": self.normalizer.state_dict(), "updates": self.updates,
+                **({"collector": collector_state(self._collector)} if self._collector is not None else {})}
 
     def load_state_dict(self, state: dict) -> None:
         self.actor.load_state_dict(state["actor"])
@@ -356,3 +368,4 @@ class PPOAlgorithm(Algorithm):
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
         self.normalizer.load_state_dict(state["obs_normalizer"])
         self.updates = int(state["updates"])
+        self._collector_state = state.get("collector")

@@ -170,6 +170,8 @@ class WEPPOAlgorithm(PPOAlgorithm):
             self._estimate_advantage(sequences)
             flat = sequences.reshape(-1)
             out = self._step(flat[flat.get(MASK_KEY)])
+            if out is None:
+                continue
             for key in LOGGED_LOSS_KEYS:
                 if key in out.keys():
                     sums[key] = sums.get(key, 0.0) + float(out[key].detach().mean())

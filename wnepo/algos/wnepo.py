@@ -32,6 +32,7 @@ ratio of such a step is then not a density ratio (the cap bounds its weight, it 
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import torch
@@ -79,8 +80,7 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
 
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
-        self.guidance = Guidance(cfg, run, self.actor, self.normalizer, buffer=self.buffer,
-                                 save_checkpoint=self.save_checkpoint)
+        self.guidance = Guidance(cfg, run, self.actor, self.normalizer, buffer=self.buffer, algorithm=self)
         self.guidance.switch = dict(NO_SWITCH)
         self.switch = PhaseSwitch(float(cfg.algo.switch_tol))
         self.phase = "imitation"
@@ -88,14 +88,16 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
 
     def train(self) -> None:
         try:
-            reason = self.guidance.imitate_until(
-                lambda entry: self.switch.observe(self.guidance.cost_gap(entry), entry.iteration))
-            if reason is not None:
+            if self.phase == "imitation":  # a run resumed in the practice phase goes on practising
+                reason = self.guidance.imitate_until(
+                    lambda entry: self.switch.observe(self.guidance.cost_gap(entry), entry.iteration))
+                if reason is None:
+                    return
                 self.switch_to_practice(reason)
                 losses = self.warm_up_critic(int(self.cfg.algo.practice.get("critic_warmup_steps", 0) or 0))
                 if losses:
                     self.run.summary["critic_warmup_loss"] = [losses[0], losses[-1]]
-                super().train()
+            super().train()
         finally:
             self.guidance.close()
             self.run.summary.update(self.guidance.switch)
@@ -149,10 +151,12 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
 
     def state_dict(self) -> dict:
         return {**super().state_dict(), **self.guidance.state_dict(), "phase": self.phase,
-                "practice_updates": self.practice_updates}
+                "practice_updates": self.practice_updates, "switch": dataclasses.asdict(self.switch)}
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
         self.guidance.load_state_dict(state)
         self.phase = str(state["phase"])
         self.practice_updates = int(state["practice_updates"])
+        if "switch" in state:
+            self.switch = PhaseSwitch(**state["switch"])

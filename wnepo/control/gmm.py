@@ -141,11 +141,22 @@ class GaussianMixture:
         else:
             gmm = cls._seed(x, K, seed, global_cov, regularization)
 
+        # EM on the data centred on their mean (EM is translation-equivariant; centring keeps the second
+        # moments below well-conditioned), with both steps as single matrix products over the quadratic
+        # features phi(y) = [y_i y_j]_{i <= j} (P, D(D+1)/2), computed once: the E-step's Mahalanobis terms
+        # are phi @ w_k - 2 y @ (P_k mu_k) + mu_k' P_k mu_k, the M-step's second moments resp' @ phi.
+        # ~4x faster than a triangular solve and a weighted product per component at the biped's size.
+        centre = x.mean(0)
+        xc = x - centre
+        iu = torch.triu_indices(D, D)
+        phi = xc[:, iu[0]] * xc[:, iu[1]]
+        off_diagonal = (iu[0] != iu[1]).to(x.dtype) + 1.0  # weights 2 on x_i x_j, i < j
+        gmm = cls(gmm.weights, gmm.means - centre, gmm.covs)
         prev = -math.inf
         ll = -math.inf
         it = 0
         for it in range(1, max_iterations + 1):
-            lp = gmm.component_log_prob(x)
+            lp = cls._log_prob_features(gmm, xc, phi, iu, off_diagonal)
             lse = torch.logsumexp(lp, dim=-1)
             ll = float(lse.mean())
             resp = torch.exp(lp - lse.unsqueeze(-1))
@@ -159,16 +170,29 @@ class GaussianMixture:
                 resp[worst] = 0.0
                 resp[worst, small.nonzero().squeeze(-1)] = 1.0
                 mass = resp.sum(0)
-            means = (resp.T @ x) / mass.unsqueeze(-1)
-            covs = []
-            for k in range(K):
-                c = x - means[k]
-                covs.append(sym((c * resp[:, k : k + 1]).T @ c / mass[k]) + regularization * eye)
-            gmm = cls(mass / mass.sum(), means, torch.stack(covs), ll, it)
+            means = (resp.T @ xc) / mass.unsqueeze(-1)
+            second = torch.zeros(K, D, D, dtype=x.dtype)
+            second[:, iu[0], iu[1]] = (resp.T @ phi) / mass.unsqueeze(-1)
+            second = second + second.transpose(-1, -2) - torch.diag_embed(torch.diagonal(second, dim1=-2, dim2=-1))
+            covs = sym(second - means.unsqueeze(-1) * means.unsqueeze(-2)) + regularization * eye
+            gmm = cls(mass / mass.sum(), means, covs, ll, it)
             if abs(ll - prev) < tolerance * max(abs(prev), 1e-12):
                 break
             prev = ll
-        return cls(gmm.weights, gmm.means, gmm.covs, ll, it)
+        return cls(gmm.weights, gmm.means + centre, gmm.covs, ll, it)
+
+    @staticmethod
+    def _log_prob_features(gmm, xc, phi, iu, off_diagonal) -> torch.Tensor:
+        """:meth:`component_log_prob` of the centred points ``xc (P, D)`` from their quadratic features."""
+        D = xc.shape[-1]
+        L = torch.linalg.cholesky(gmm.covs)
+        precision = torch.cholesky_inverse(L)  # (K, D, D)
+        w = precision[:, iu[0], iu[1]] * off_diagonal  # (K, F)
+        b = (precision @ gmm.means.unsqueeze(-1)).squeeze(-1)  # (K, D)
+        c = (b * gmm.means).sum(-1)  # (K,)
+        maha = (phi @ w.T - 2.0 * (xc @ b.T) + c).clamp_min(0.0)  # (P, K)
+        logdet = 2.0 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+        return -0.5 * (maha + logdet + D * math.log(2 * math.pi)) + torch.log(gmm.weights)
 
     @classmethod
     def _seed(cls, x, K, seed, global_cov, regularization):

@@ -82,6 +82,29 @@ class PooledGMMPrior:
         """Points ``(N, S, D)`` of the trajectories and their validity ``(N, S)`` bool."""
         raise NotImplementedError
 
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """The pooled data and the mixture as plain tensors (empty before the first :meth:`update`):
+        ``points (P, D)`` with ``lengths (n,)``, ``gmm.{weights, means, covs}`` and the subclass's extra
+        tensor fields."""
+        if self.gmm is None:
+            return {}
+        out = {"points": torch.cat(self.points), "lengths": torch.tensor([len(a) for a in self.points])}
+        out.update({f"gmm.{name}": getattr(self.gmm, name) for name in ("weights", "means", "covs")})
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name not in ("points", "gmm") and isinstance(value, torch.Tensor):
+                out[f.name] = value
+        return out
+
+    def with_state(self, state: dict[str, torch.Tensor]):
+        """A copy of this prior holding the data of :meth:`state_dict` (itself when ``state`` is empty)."""
+        if not state:
+            return self
+        points = tuple(torch.split(state["points"], state["lengths"].tolist()))
+        gmm = GaussianMixture(*(state[f"gmm.{name}"] for name in ("weights", "means", "covs")))
+        extra = {k: v for k, v in state.items() if k not in ("points", "lengths") and not k.startswith("gmm.")}
+        return dataclasses.replace(self, points=points, gmm=gmm, **extra)
+
     def _kept(self, X: torch.Tensor) -> dict:
         """Extra fields an :meth:`update` replaces, besides ``points`` and ``gmm``."""
         return {}

@@ -10,6 +10,8 @@ Every env it returns has the same TensorDict layout, so algorithms never special
   the biped and walker), from which the distance walked is measured;
 * ``"condition"``: int64 ``(1,)``, the pinned initial-condition index, or -1;
 * ``"step_count"``: int64 ``(1,)``, the control step t (0 at reset);
+* ``"sim_fault"``: int64 ``(1,)``, 1 on the step where a simulator fault ended the episode
+  (:mod:`wnepo.envs.faults`), else 0;
 * ``("next", "reward")``, ``done``, ``terminated`` (a fall) and ``truncated`` (the time limit).
 """
 
@@ -24,6 +26,7 @@ from dm_control import suite
 from torchrl.envs import DMControlWrapper, DoubleToFloat, StepCounter, TransformedEnv
 
 from wnepo.envs import biped
+from wnepo.envs.faults import FAULT_KEY, fault_flag, guard_simulator
 
 #: The biped presets; any other name must be a stock dm_control task spelt ``"domain-task"``.
 BIPED_ENVS = tuple(biped.PRESETS)
@@ -64,12 +67,15 @@ def make_env(
         ValueError: unknown name (the message lists the valid ones) or bad options.
     """
     dm_env = _make_dm_env(name, seed=seed, condition=condition, **overrides)
+    guard_simulator(dm_env)
     _add_pipeline_observations(dm_env.task)
     env = TransformedEnv(DMControlWrapper(dm_env, device=device))
     env.append_transform(DoubleToFloat())
     env.append_transform(StepCounter())
     if seed is not None:
         env.set_seed(seed)
+    # How to build this env again elsewhere (worker processes; the runtime state travels separately).
+    env.make_env_args = {"name": name, "condition": condition, "device": device, **overrides}
     return env
 
 
@@ -120,6 +126,7 @@ def _pipeline_observation(get_observation):
             obs["torso_x"] = np.array([physics.data.xipos[1, 0]])
         if "condition" not in obs:
             obs["condition"] = np.array([-1], dtype=np.int64)
+        obs[FAULT_KEY] = fault_flag(self)
         return obs
 
     return wrapped

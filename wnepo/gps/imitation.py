@@ -20,6 +20,8 @@ from collections.abc import Callable
 
 import torch
 
+from wnepo.faults import FaultCounter
+
 from .badmm import _expect, _finite, _tensor, _weighted_quadratic
 
 __all__ = ["rmse", "train_policy_mean"]
@@ -57,6 +59,7 @@ def train_policy_mean(
     generator: torch.Generator | None = None,
     weights: torch.Tensor | None = None,
     progress: Callable[[int, float], None] | None = None,
+    faults: FaultCounter | None = None,
 ) -> list[float]:
     """Trains ``actor.mean`` on the precision-weighted loss of Eq. 25 (:func:`~wnepo.gps.precision_weighted_loss`).
 
@@ -70,7 +73,8 @@ def train_policy_mean(
     ``eps`` (1e-8) is not: with tiny gradients the steps shrink. Only the relative weights of the
     samples and action dimensions matter; the overall scale is left to the learning rate.
 
-    Non-finite losses are detected once per epoch (one device synchronisation per epoch, not per step).
+    A mini-batch whose loss is not finite is skipped (no step), and counted by ``faults`` (which logs it and
+    stops the run after too many in a row); an epoch in which every mini-batch was skipped raises.
 
     Args:
         actor: a :class:`~wnepo.policies.GaussianActor` (anything with ``mean(obs) -> (N, dU)`` and
@@ -84,6 +88,7 @@ def train_policy_mean(
         generator: the shuffling's random generator (CPU); the global one when ``None``.
         weights: optional ``(N,)`` non-negative per-sample weights (e.g. ν_t), normalised to mean 1.
         progress: optional ``progress(epoch, rmse)`` called after each epoch, ``epoch`` counted from 1.
+        faults: optional :class:`~wnepo.faults.FaultCounter` of the skipped mini-batches.
 
     Returns:
         The RMSE between ``actor.mean(observations)`` and ``targets`` after each epoch (normalised action
@@ -91,7 +96,8 @@ def train_policy_mean(
 
     Raises:
         ValueError: wrong shapes, non-finite or non-positive inputs (naming the argument).
-        FloatingPointError: the loss became non-finite (naming the epoch).
+        FloatingPointError: the loss was non-finite on every mini-batch of an epoch (naming the epoch).
+        wnepo.faults.RunFault: ``faults``' limit of consecutive non-finite losses was reached.
     """
     params = list(actor.parameters())
     if not params:
@@ -134,15 +140,20 @@ def train_policy_mean(
     history: list[float] = []
     for epoch in range(1, epochs + 1):
         perm = torch.randperm(N, generator=generator).to(device)
-        total = torch.zeros((), device=device, dtype=dtype)
-        for start in range(0, N, batch_size):
+        stepped = 0
+        for batch, start in enumerate(range(0, N, batch_size), start=1):
             idx = perm[start : start + batch_size]
             loss = _weighted_quadratic(actor.mean(obs[idx]), tgt[idx], prc[idx], None if w is None else w[idx])
+            finite = bool(torch.isfinite(loss))
+            if faults is not None:
+                faults.record(finite, f"imitation epoch {epoch}, mini-batch {batch}")
+            if not finite:
+                continue  # skipped: a step on a non-finite loss would write NaN into every parameter
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
-            total = total + loss.detach()
-        if not bool(torch.isfinite(total)):
+            stepped += 1
+        if stepped == 0:
             raise FloatingPointError(
                 f"train_policy_mean: the imitation loss became non-finite in epoch {epoch} of {epochs} "
                 "(check the targets' and precisions' scale, or lower the learning rate)"

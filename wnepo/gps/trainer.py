@@ -48,6 +48,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from wnepo.algos.ilqg import IterationLog, Samples, _CaptureWarnings
 from wnepo.buffers import SOURCE_CONTROLLER, TRAJ_SOURCE_KEY
 from wnepo.control import PolicyTerm
+from wnepo.envs.runtime_state import capture_env_state, restore_env_state
+from wnepo.faults import FaultCounter
 from wnepo.gps.badmm import dual_step, gaussian_kl, policy_covariance, policy_targets, update_nu
 from wnepo.gps.imitation import train_policy_mean
 from wnepo.gps.policy_fit import PolicyPriorGMM, linearize_policy
@@ -200,6 +202,8 @@ class BADMMTrainer:
         normalizer: the actor's observation normaliser, updated with each iteration's observations before the
             policy step (None: left alone).
         seed: seeds the policy priors and the regression's shuffling.
+        max_consecutive_faults: non-finite imitation losses in a row that stop the run (the others are
+            skipped, :class:`~wnepo.faults.FaultCounter`).
     """
 
     def __init__(
@@ -214,6 +218,7 @@ class BADMMTrainer:
         deterministic_envs: Sequence[Any] | None = None,
         normalizer=None,
         seed: int = 0,
+        max_consecutive_faults: int = 10,
     ):
         self.settings = settings
         self.controllers = controllers
@@ -233,6 +238,7 @@ class BADMMTrainer:
         self.optimizer = torch.optim.Adam(actor.parameters(), lr=settings.policy_lr,
                                           weight_decay=settings.policy_weight_decay)
         self.generator = torch.Generator().manual_seed(int(seed))
+        self.loss_faults = FaultCounter("non-finite imitation loss", max_consecutive_faults)
         s = settings
         self.priors = [
             PolicyPriorGMM(max_clusters=s.prior_max_clusters, min_samples_per_cluster=s.prior_min_samples_per_cluster,
@@ -377,7 +383,7 @@ class BADMMTrainer:
         s = self.settings
         rmses = train_policy_mean(self.actor, observations, target.to(torch.float32), precision.to(torch.float32),
                                   self.optimizer, epochs=s.policy_epochs, batch_size=s.policy_batch_size,
-                                  generator=self.generator)
+                                  generator=self.generator, faults=self.loss_faults)
         cov = policy_covariance(precision, ent_reg=s.ent_reg)
         net = self.actor.net
         std = cov.diagonal().clamp_min(0.0).sqrt().clamp(math.exp(net.log_min_std), math.exp(net.log_max_std))
@@ -432,10 +438,13 @@ class BADMMTrainer:
     # ------------------------------------------------------------------------------------------ checkpoints
 
     def state_dict(self) -> dict:
-        """Plain tensors: the controller side, λ, ν, Σ^π, the regression's optimiser and counters."""
+        """Plain tensors: the controller side, λ, ν, Σ^π, the regression's optimiser and generator, the policy
+        priors, counters and the policy-evaluation envs' simulator states."""
         return {"controllers": self.controllers.state_dict(), "lambda_k": self.lambda_k.clone(), "nu": self.nu.clone(),
                 "policy_cov": self.policy_cov.clone(), "imitated": torch.tensor(self.imitated),
-                "optimizer": self.optimizer.state_dict(), "episodes": torch.tensor(self._episodes)}
+                "optimizer": self.optimizer.state_dict(), "episodes": torch.tensor(self._episodes),
+                "generator": self.generator.get_state(), "priors": [prior.state_dict() for prior in self.priors],
+                "policy_envs": [capture_env_state(env) for env in self.policy_envs or []]}
 
     def load_state_dict(self, state: dict) -> None:
         self.controllers.load_state_dict(state["controllers"])
@@ -448,6 +457,11 @@ class BADMMTrainer:
         self.imitated = bool(state["imitated"])
         self.optimizer.load_state_dict(state["optimizer"])
         self._episodes = int(state["episodes"])
+        if "generator" in state:  # checkpoints of runs, not only of trained policies
+            self.generator.set_state(state["generator"])
+            self.priors = [prior.with_state(p) for prior, p in zip(self.priors, state["priors"], strict=True)]
+            for env, env_state in zip(self.policy_envs or [], state["policy_envs"], strict=True):
+                restore_env_state(env, env_state)
 
 
 def settings_from_config(algo) -> BADMMSettings:

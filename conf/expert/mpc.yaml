@@ -1,0 +1,40 @@
+# The MPC expert: `wnepo-train algo=ilqg expert=mpc` (wnepo/control/mpc.py, wnepo/algos/mpc_expert.py).
+# Receding-horizon iLQG on the known MuJoCo model (planner_model below):
+# every `replan_every` control steps, `iterations` iLQR iterations over `horizon` steps warm-started from the
+# shifted plan; the executed laws (K_t, k_t, C_t = Q_uu^-1) are recorded per step. algo=ilqg then runs one MPC
+# episode per condition and iteration (algo.num_conditions, algo.iterations; training episodes, recorded with
+# source=controller) and evaluates the MPC expert itself under freshly drawn contact.
+# Measurements and the compute per episode: benchmarks/RESULTS.md, "MPC expert (`expert=mpc`)".
+# Only wnepo-train algo=ilqg reads this group for now (gps/wnepo keep the LQR expert).
+name: mpc
+horizon: 60              # H control steps (1.5 s) planned at each replan; the feasibility study's walking run: 60
+iterations: 3            # iLQR iterations per replan (study: 2 fell, 4 walked; 3 measured here)
+replan_every: 2          # control steps executed between replans (1..horizon)
+derivative_skip: 2       # finite differences at every k-th time point, linearly interpolated between (MJPC)
+fd_eps: 1.0e-3           # finite-difference step of whole control steps (tangent state and action); 1e-5
+                         # sees the contact's non-smooth map (RESULTS.md, known dynamics) and fell sooner
+line_search: [1.0, 0.5, 0.25, 0.1, 0.03, 0.01]   # step sizes rolled out in parallel; the cheapest decrease wins
+mu_init: 1.0e-3          # Tassa-2012 regularisation on V_xx: start, bounds, x10 on failure, /3 on success
+mu_min: 1.0e-6
+mu_max: 1.0e8
+mu_increase: 10.0
+mu_decrease: 3.0
+mu_reset: true           # restart mu at mu_init at every replan (a mu stuck at its bound stalls every later replan)
+threads: 2               # threads of the batched rollouts (mujoco.rollout and the line search)
+planner_substeps: null   # physics steps per 25 ms control step in the planner; null: the env's (40)
+planner_model: episode   # episode: the episode's own model, drawn contact included (the simulator as known
+                         # dynamics; training episodes) | nominal: the nominal contact. Evaluation always plans
+                         # on the nominal model: a policy cannot see the evaluation env's physics
+action_noise: 0.0        # executed noise N(0, action_noise^2 C_t); 0 executes the mean
+init:                    # PD stance law around each episode's first pose: the first plan and every plan's tail
+  kp: 3.0                # N*m/rad
+  kd: 0.1                # N*m*s/rad
+shaping:                 # added to -r of Eq. 26 at every planned state; reported beside the plain reward
+  posture: 5.0           # * |rotvec|^2                        (study run D: att 5)
+  angular_velocity: 0.01 # * |omega|^2                         (angvel 0.01)
+  tilt_barrier: 1000.0   # * sum relu(|rotvec_i| - tilt_limit)^2 (att_bar 1000)
+  tilt_limit: 0.25       # rad (the env falls at pi/4)
+  height_barrier: 1000.0 # * relu(height_limit - (z - z0))^2   (z_bar 1000)
+  height_limit: -0.03    # m (falls at z - z0 <= -0.11)
+  speed_cap_weight: 5.0  # * relu(vx - speed_cap)^2            (w_vcap 5: against ballistic dives)
+  speed_cap: 0.4         # m/s

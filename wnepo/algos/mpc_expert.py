@@ -1,0 +1,254 @@
+"""``algo=ilqg expert=mpc``: the receding-horizon iLQG expert of :mod:`wnepo.control.mpc` as a method.
+
+``expert=lqr`` (the default) leaves ``algo=ilqg`` as it is (KL-constrained LQR iterations,
+:mod:`wnepo.algos.ilqg`); ``expert=mpc`` makes :class:`~wnepo.algos.ilqg.ILQGAlgorithm` build
+:class:`MPCExpertAlgorithm` instead. It does not learn: each iteration runs one MPC episode per fixed initial
+condition (``make_env(condition=i)``, contact drawn afresh at every reset), records it as a training episode
+(``source="controller"``) and logs its plain return (Eq. 26), shaped cost, distance, fall and compute time.
+The planner sees the episode's own model (``expert.planner_model=episode``: the drawn contact too, the
+simulator as known dynamics) or the nominal one (``nominal``). The executed laws (K_t, k_t, C_t) of each
+condition's last episode are kept as a :class:`~wnepo.control.LinearGaussianController` (the checkpoint holds
+them). Evaluation runs the MPC expert itself (:class:`~wnepo.control.mpc.MPCPolicy`) from each condition's
+initial state under freshly drawn contact, planning on the nominal model (a policy cannot see the evaluation
+env's physics). ``algo.iterations`` (or the budget) bounds the run: an episode costs minutes of compute.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from wnepo.algos.base import Algorithm, RunContext
+from wnepo.control import LinearGaussianController
+from wnepo.control.biped_cost import BipedShaping
+from wnepo.control.mpc import BipedMPCCost, MPCExpert, MPCPolicy, MPCSettings
+
+log = logging.getLogger(__name__)
+
+#: Columns of ``iterations.csv`` after ``wnepo.report.ITERATIONS_FIELDS`` (means over the conditions).
+MPC_FIELDS = ("fall_rate", "shaped_cost", "plain_cost", "steps", "compute_s", "compute_s_per_step", "replans",
+              "accepted_share", "substeps_per_step")
+
+#: Keys of ``cfg.expert`` that are :class:`~wnepo.control.mpc.MPCSettings` fields.
+_SETTINGS_KEYS = ("horizon", "iterations", "replan_every", "derivative_skip", "fd_eps", "line_search", "mu_init",
+                  "mu_min", "mu_max", "mu_increase", "mu_decrease", "mu_reset", "threads", "planner_substeps",
+                  "planner_model", "action_noise")
+
+
+def expert_name(cfg: DictConfig) -> str:
+    """``cfg.expert.name`` (``"lqr"`` when the config has no expert group)."""
+    expert = cfg.get("expert")
+    return "lqr" if expert is None else str(expert.get("name", "lqr"))
+
+
+def settings_from_config(expert: DictConfig) -> tuple[MPCSettings, BipedShaping, dict]:
+    """``(MPCSettings, BipedShaping, init)`` from ``cfg.expert`` (ValueError names a bad key)."""
+    values = OmegaConf.to_container(expert, resolve=True)
+    settings = MPCSettings(**{k: (tuple(values[k]) if k == "line_search" else values[k])
+                              for k in _SETTINGS_KEYS if k in values})
+    shaping = BipedShaping(**values.get("shaping", {}))
+    return settings, shaping, dict(values.get("init", {"kp": 3.0, "kd": 0.1}))
+
+
+def pd_law(model, kp: float, kd: float):
+    """``x₀ (24,) -> (K₀ (6, 24), k₀ (6,))``: the joint PD law holding x₀'s pose (``ilqg``'s stance init)."""
+    from wnepo.algos.ilqg import pd_stance_controller
+
+    def law(x0: np.ndarray):
+        c = pd_stance_controller(model, torch.from_numpy(np.asarray(x0, np.float64)), 1, kp, kd, 1.0)
+        return c.K[0].numpy(), c.k[0].numpy()
+
+    return law
+
+
+def biped_expert(env_name: str, settings: MPCSettings, shaping: BipedShaping, *, env_options: dict | None = None,
+                 kp: float = 3.0, kd: float = 0.1, seed: int = 0) -> MPCExpert:
+    """The MPC expert of a biped env: the planner on the env's model with nominal contact (no noise drawn),
+    the cost l = −r of Eq. 26 (+ ``shaping``), the PD stance law around each episode's first state as the
+    initial plan and tail law."""
+    from wnepo.envs import make_env
+
+    options = {**(env_options or {}), "contact_noise": 0.0}
+    nominal = make_env(env_name, seed=0, **options)
+    nominal.reset()
+    dm_env = nominal.base_env._env
+    model = dm_env.physics.model.ptr
+    horizon_steps = int(round(dm_env._step_limit))
+    height_weight = 50.0 / 0.05**2 if options.get("normalized_z_reward", False) else 50.0
+    cost = BipedMPCCost(height_weight=height_weight, duration_reward=25.0 / horizon_steps, shaping=shaping)
+    expert = MPCExpert(model, cost, settings, n_substeps=int(dm_env._n_sub_steps), action_low=-1.0,
+                       action_high=1.0, initial_law=pd_law(model, kp, kd), seed=seed)
+    nominal.close()
+    return expert
+
+
+@dataclass
+class EpisodeReport:
+    """One MPC episode's figures."""
+
+    returns: float
+    shaped_cost: float
+    plain_cost: float
+    distance_m: float
+    steps: int
+    fell: bool
+    compute_s: float
+    replans: int
+    accepted_share: float
+    substeps: int
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def run_episode(env, expert: MPCExpert, max_steps: int, *, record_law: bool = True):
+    """One episode of the expert on ``env`` (a ``make_env`` biped) through ``env.rollout``.
+
+    The expert reads the env's exact state and warm start from its physics. Returns the episode (the layout
+    of ``env.rollout``, plus ``expert_K (L, 6, 24)``, ``expert_k (L, 6)``, ``expert_cov (L, 6, 6)``) and its
+    :class:`EpisodeReport`; the shaped and plain costs are Σ_t l_u(u_t) + l_x(x_{t+1}) with and without the
+    shaping (the plain one is minus the return while the robot stands).
+    """
+    policy = MPCPolicy(expert, physics=env.base_env._env.physics, record_law=record_law)
+    start = time.perf_counter()
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        episode = env.rollout(max_steps, policy, break_when_any_done=True)
+    wall = time.perf_counter() - start
+    X = episode.get(("next", "state")).to(torch.float64).numpy()
+    U = episode.get("action").to(torch.float64).numpy()
+    cost = expert.cost
+    plain = float(cost.action(U).sum() + cost.reward_state(X).sum())
+    shaped = float(cost.action(U).sum() + cost.state(X).sum())
+    st = expert.stats
+    report = EpisodeReport(
+        returns=float(episode.get(("next", "reward")).sum()), shaped_cost=shaped, plain_cost=plain,
+        distance_m=float(episode.get(("next", "torso_x"))[-1] - episode.get("torso_x")[0]),
+        steps=int(episode.shape[0]), fell=bool(episode.get(("next", "terminated"))[-1]), compute_s=wall,
+        replans=st.replans, accepted_share=st.accepted / max(st.iterations, 1), substeps=st.substeps,
+    )
+    return episode, report
+
+
+class MPCExpertAlgorithm(Algorithm):
+    """``algo=ilqg expert=mpc``: see the module docstring."""
+
+    name = "ilqg"
+
+    @classmethod
+    def validate_config(cls, cfg: DictConfig) -> None:
+        from wnepo.envs.factory import BIPED_ENVS
+        from wnepo.train import ConfigError
+
+        if cfg.env.name not in BIPED_ENVS:
+            raise ConfigError(f"env.name={cfg.env.name!r}: expert=mpc needs a biped env ({', '.join(BIPED_ENVS)})")
+        n = cfg.algo.get("num_conditions")
+        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+            raise ConfigError(f"algo.num_conditions={n!r} must be an integer >= 1")
+        its = cfg.algo.get("iterations")
+        if its is not None and (not isinstance(its, int) or isinstance(its, bool) or its < 1):
+            raise ConfigError(f"algo.iterations={its!r} must be an integer > 0 or null")
+        try:
+            settings_from_config(cfg.expert)
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"expert: {err}") from err
+
+    def __init__(self, cfg: DictConfig, run: RunContext):
+        super().__init__(cfg, run)
+        self.settings, self.shaping, init = settings_from_config(cfg.expert)
+        self.num_conditions = int(cfg.algo.num_conditions)
+        self.env_extra = {"num_conditions": self.num_conditions} if self.num_conditions > 4 else {}
+        self.envs = [run.make_env(seed_offset=1 + i, condition=i, **self.env_extra)
+                     for i in range(self.num_conditions)]
+        dm_env = self.envs[0].base_env._env
+        self.horizon = int(round(dm_env._step_limit))
+        self.expert = biped_expert(cfg.env.name, self.settings, self.shaping, env_options=run.env_options,
+                                   kp=float(init["kp"]), kd=float(init["kd"]), seed=int(cfg.seed))
+        self._init = (float(init["kp"]), float(init["kd"]))
+        self._eval_expert: MPCExpert | None = None
+        self.controllers: list[LinearGaussianController | None] = [None] * self.num_conditions
+        self.iteration = 0
+        self.history: list[list[EpisodeReport]] = []
+
+    def train(self) -> None:
+        from wnepo.algos.ilqg import IterationLog, IterationWriter
+        from wnepo.report import ITERATIONS_FIELDS
+
+        recorder = self.run.recorder
+        max_iterations = self.cfg.algo.get("iterations")
+        run_dir = Path(self.run.run_dir)
+        fields = (*ITERATIONS_FIELDS, *MPC_FIELDS)
+        with IterationWriter(run_dir, MPC_FIELDS, logger=self.run.logger, prefix="mpc") as writer:
+            while not recorder.exhausted and (max_iterations is None or self.iteration < max_iterations):
+                reports = []
+                for i, env in enumerate(self.envs):
+                    if recorder.exhausted:
+                        break
+                    episode, report = run_episode(env, self.expert, self.horizon)
+                    recorder.record_episode(episode, source="controller")
+                    self.controllers[i] = self.expert.controller(self.horizon + 1)
+                    reports.append(report)
+                    log.info("mpc iteration %d, condition %d: %s", self.iteration, i, report.as_dict())
+                if not reports:
+                    break
+                self.history.append(reports)
+                row = {k: "" for k in fields}
+                row.update(iteration=self.iteration, episodes=recorder.episodes, env_steps=recorder.env_steps,
+                           controller_return=_mean(r.returns for r in reports),
+                           controller_distance_m=_mean(r.distance_m for r in reports),
+                           fall_rate=_mean(float(r.fell) for r in reports),
+                           shaped_cost=_mean(r.shaped_cost for r in reports),
+                           plain_cost=_mean(r.plain_cost for r in reports),
+                           steps=_mean(r.steps for r in reports), compute_s=_mean(r.compute_s for r in reports),
+                           compute_s_per_step=_mean(r.compute_s / max(r.steps, 1) for r in reports),
+                           replans=_mean(r.replans for r in reports),
+                           accepted_share=_mean(r.accepted_share for r in reports),
+                           substeps_per_step=_mean(r.substeps / max(r.steps, 1) for r in reports))
+                writer.write(IterationLog(self.iteration, []), row)
+                self.iteration += 1
+                boundary = getattr(self.run, "boundary", None)  # checkpoint/resume hook where the run has one
+                if boundary is not None:
+                    boundary(self)
+        self.run.summary.update({"expert": "mpc", "mpc_iterations": self.iteration})
+
+    def evaluation_policy(self, trial: int) -> tuple[Any, dict]:
+        """The MPC expert from condition i's initial state; the evaluation env's physics is not visible to a
+        policy, so with ``planner_model=episode`` it plans on the nominal model (contact not known)."""
+        i = trial % self.num_conditions
+        if self.settings.planner_model == "episode":
+            if self._eval_expert is None:
+                self._eval_expert = biped_expert(
+                    self.cfg.env.name, dataclasses.replace(self.settings, planner_model="nominal"), self.shaping,
+                    env_options=self.run.env_options, kp=self._init[0], kd=self._init[1], seed=int(self.cfg.seed))
+            return MPCPolicy(self._eval_expert), {"condition": i, **self.env_extra}
+        return MPCPolicy(self.expert), {"condition": i, **self.env_extra}
+
+    def state_dict(self) -> dict:
+        out: dict[str, Any] = {"iteration": torch.tensor(self.iteration)}
+        for i, c in enumerate(self.controllers):
+            if c is not None:
+                for name in ("K", "k", "cov"):
+                    out[f"condition{i}.controller.{name}"] = getattr(c, name)
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        self.iteration = int(state["iteration"])
+        for i in range(self.num_conditions):
+            p = f"condition{i}.controller."
+            if p + "K" in state:
+                self.controllers[i] = LinearGaussianController(state[p + "K"], state[p + "k"], state[p + "cov"])
+
+
+def _mean(values) -> float:
+    values = [float(v) for v in values]
+    values = [v for v in values if math.isfinite(v)]
+    return sum(values) / len(values) if values else math.nan

@@ -1,0 +1,39 @@
+"""The process-wide random generators (torch's, NumPy's legacy global, Python's) as plain data.
+
+Example:
+    >>> import random, torch
+    >>> state = capture_rng()
+    >>> a = (torch.rand(1).item(), random.random())
+    >>> restore_rng(state)
+    >>> a == (torch.rand(1).item(), random.random())
+    True
+"""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import torch
+
+
+def capture_rng() -> dict:
+    """``{"torch": uint8 tensor, "numpy": {...}, "python": tuple}`` of the global generators."""
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    return {"torch": torch.get_rng_state(),
+            "numpy": {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                      "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+            "python": random.getstate()}
+
+
+def restore_rng(state: dict) -> None:
+    """Inverse of :func:`capture_rng`."""
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+
+
+__all__ = ["capture_rng", "restore_rng"]
