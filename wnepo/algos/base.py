@@ -114,6 +114,11 @@ class Algorithm(ABC):
         """What a checkpoint of the trained method holds (tensors and plain data only)."""
         return {}
 
+    def run_state_dict(self) -> dict:
+        """What a checkpoint that resumes the run holds (:mod:`wnepo.checkpoint`): :meth:`state_dict` unless a
+        method leaves something out of that (e.g. a buffer by choice); restored by :meth:`load_state_dict`."""
+        return self.state_dict()
+
     def save_checkpoint(self, path: Path) -> Path:
         """Write :meth:`state_dict` atomically (write, then rename) to ``path``."""
         path = Path(path)

@@ -179,9 +179,17 @@ class WEPPOAlgorithm(PPOAlgorithm):
         self._log({**totals, **{k: v / steps for k, v in sums.items()}})
 
     def state_dict(self) -> dict:
-        """PPO's state plus the replay buffer's (``algo.checkpoint_buffer=false`` leaves the buffer out)."""
+        """PPO's state plus the replay buffer's (``algo.checkpoint_buffer=false`` leaves the buffer out of
+        ``final.pt``, the trained method's checkpoint)."""
         state = super().state_dict()
         if bool(self.cfg.algo.get("checkpoint_buffer", True)):
+            state["buffer"] = self.buffer.state_dict()
+        return state
+
+    def run_state_dict(self) -> dict:
+        """The checkpoints that resume a run always hold the buffer."""
+        state = super().run_state_dict()
+        if "buffer" not in state:
             state["buffer"] = self.buffer.state_dict()
         return state
 

@@ -69,7 +69,7 @@ class Checkpointer:
     def payload(self, algo, recorder) -> dict:
         """Everything the run needs to continue: tensors and plain data only."""
         return {"format": FORMAT, "algo": algo.name, "config": self.config, "boundaries": self.boundaries,
-                "state": algo.state_dict(), "recorder": recorder.state_dict(), "rng": capture_rng(),
+                "state": algo.run_state_dict(), "recorder": recorder.state_dict(), "rng": capture_rng(),
                 "summary": json.dumps(algo.run.summary), "files": file_sizes(self.run_dir)}
 
     def save(self, algo, recorder) -> Path:
