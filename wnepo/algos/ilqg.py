@@ -261,7 +261,8 @@ class ILQGSettings:
         converge_tol: α of Algorithm 1 line 10.
         dynamics: ``"fitted"`` or ``"mujoco"``.
         regularization: ridge of the fit's cov(z, z).
-        prior_max_clusters, prior_min_samples_per_cluster, prior_max_samples, prior_strength: the GMM prior.
+        prior_max_clusters, prior_min_samples_per_cluster, prior_max_samples, prior_strength: the GMM prior;
+        prior_max_iterations: its EM iteration cap per update (warm-started from the previous mixture).
         fd_eps, fd_centered: the known-dynamics finite differences.
         noise_floor: diagonal added to the known-dynamics noise covariance.
         min_eta, max_eta: bounds of the η search.
@@ -280,6 +281,7 @@ class ILQGSettings:
     prior_min_samples_per_cluster: int = 40
     prior_max_samples: int = 20
     prior_strength: float = 1.0
+    prior_max_iterations: int = 100
     fd_eps: float = 1e-5
     fd_centered: bool = False
     noise_floor: float = 1e-6
@@ -437,6 +439,7 @@ class ILQGTrainer:
                     min_samples_per_cluster=s.prior_min_samples_per_cluster,
                     max_samples=s.prior_max_samples,
                     strength=s.prior_strength,
+                    max_iterations=s.prior_max_iterations,
                     seed=seed + i,
                 )
                 if s.dynamics == "fitted"
@@ -775,6 +778,7 @@ def settings_from_config(cfg: DictConfig) -> ILQGSettings:
         prior_min_samples_per_cluster=int(prior.min_samples_per_cluster),
         prior_max_samples=int(prior.max_samples),
         prior_strength=float(prior.strength),
+        prior_max_iterations=int(prior.get("max_iterations", 100)),
         fd_eps=float(control.fd_eps),
         fd_centered=bool(control.fd_centered),
         noise_floor=float(control.noise_floor),
@@ -909,7 +913,7 @@ def validate_ilqg_config(cfg: DictConfig) -> None:
     threads = control.get("fd_threads")
     require(_is_int(threads) and threads >= 1, f"control.fd_threads={threads!r} must be an integer >= 1")
     prior = a.get("prior")
-    for key in ("max_clusters", "min_samples_per_cluster", "max_samples"):
+    for key in ("max_clusters", "min_samples_per_cluster", "max_samples", "max_iterations"):
         v = prior.get(key)
         require(_is_int(v) and v >= 1, f"algo.prior.{key}={v!r} must be an integer >= 1")
     require(_is_number(prior.get("strength")) and prior.get("strength") > 0,

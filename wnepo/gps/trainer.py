@@ -85,7 +85,8 @@ class BADMMSettings:
         policy_lr: Adam's learning rate for the regression.
         policy_weight_decay: Adam's weight decay.
         policy_prior: fit the policy linearisation with a GMM prior.
-        prior_max_clusters, prior_min_samples_per_cluster, prior_max_samples, prior_strength: that prior.
+        prior_max_clusters, prior_min_samples_per_cluster, prior_max_samples, prior_strength,
+            prior_max_iterations: that prior.
         regularization: ridge of the linearisation's covariance.
     """
 
@@ -110,6 +111,7 @@ class BADMMSettings:
     prior_min_samples_per_cluster: int = 40
     prior_max_samples: int = 20
     prior_strength: float = 1.0
+    prior_max_iterations: int = 100
     regularization: float = 1e-6
 
 
@@ -242,7 +244,8 @@ class BADMMTrainer:
         s = settings
         self.priors = [
             PolicyPriorGMM(max_clusters=s.prior_max_clusters, min_samples_per_cluster=s.prior_min_samples_per_cluster,
-                           max_samples=s.prior_max_samples, strength=s.prior_strength, seed=int(seed) + 100 + c)
+                           max_samples=s.prior_max_samples, strength=s.prior_strength, seed=int(seed) + 100 + c,
+                           max_iterations=s.prior_max_iterations)
             for c in range(C)
         ]
         self._episodes = 0
@@ -471,7 +474,8 @@ def settings_from_config(algo) -> BADMMSettings:
     values = {k: v for k, v in b.items() if k in fields}
     values.update(prior_max_clusters=int(prior.max_clusters),
                   prior_min_samples_per_cluster=int(prior.min_samples_per_cluster),
-                  prior_max_samples=int(prior.max_samples), prior_strength=float(prior.strength))
+                  prior_max_samples=int(prior.max_samples), prior_strength=float(prior.strength),
+                  prior_max_iterations=int(prior.get("max_iterations", 100)))
     return BADMMSettings(**values)
 
 
