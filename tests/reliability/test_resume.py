@@ -61,13 +61,14 @@ def test_every_method_killed_then_resumed_ends_as_an_uninterrupted_run(tmp_path,
     assert_same_run(kill_and_resume(tmp_path, algo), reference_runs(algo))
 
 
-def test_a_corrupted_checkpoint_is_reported_and_the_previous_one_used(tmp_path, reference_runs):
+def test_a_corrupted_checkpoint_is_reported_and_the_previous_one_used_by_resume_path(tmp_path, reference_runs):
     run_dir = tmp_path / "run"
     killed = train(run_dir, "wnepo", f"debug.sigkill_at_episode={KILL_AT}")
     assert killed.returncode == -signal.SIGKILL
     newest, previous = sorted((run_dir / "checkpoints").glob("ckpt_*.pt"))[::-1][:2]
     newest.write_bytes(newest.read_bytes()[: newest.stat().st_size // 2])  # a truncated write
-    resumed = train(run_dir, "wnepo", "resume=true")
+    # resume=PATH: the run continues in PATH whatever the command's own run directory
+    resumed = train(tmp_path / "elsewhere", "wnepo", f"resume={run_dir}")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert f"{newest.name} is truncated or corrupted" in resumed.stderr
     assert f"resumed from checkpoints/{previous.name}" in resumed.stderr
