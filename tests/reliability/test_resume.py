@@ -96,3 +96,20 @@ def test_resume_without_a_checkpoint_is_one_clear_line(tmp_path):
     assert done.returncode == 1
     assert done.stderr.strip().splitlines()[-1].startswith("wnepo-train: no checkpoint to resume from")
     assert "Traceback" not in done.stderr
+
+
+MPC_ARGS = ("expert=mpc", "algo.num_conditions=2", "expert.horizon=3", "expert.iterations=1",
+            "expert.planner_substeps=2", "expert.threads=1")
+
+
+@pytest.mark.slow
+def test_the_mpc_expert_killed_then_resumed_ends_as_an_uninterrupted_run(tmp_path):
+    reference = tmp_path / "reference"
+    done = train(reference, "ilqg", *MPC_ARGS)
+    assert done.returncode == 0, done.stderr[-3000:]
+    run_dir = tmp_path / "run"
+    killed = train(run_dir, "ilqg", *MPC_ARGS, f"debug.sigkill_at_episode={KILL_AT - 1}")
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-3000:]
+    resumed = train(run_dir, "ilqg", *MPC_ARGS, "resume=true")
+    assert resumed.returncode == 0 and "resumed from checkpoints/ckpt_" in resumed.stderr, resumed.stderr[-3000:]
+    assert_same_run(run_dir, reference)

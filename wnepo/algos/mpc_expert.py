@@ -16,6 +16,7 @@ env's physics). ``algo.iterations`` (or the budget) bounds the run: an episode c
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import math
 import time
@@ -32,6 +33,7 @@ from wnepo.algos.base import Algorithm, RunContext
 from wnepo.control import LinearGaussianController
 from wnepo.control.biped_cost import BipedShaping
 from wnepo.control.mpc import BipedMPCCost, MPCExpert, MPCPolicy, MPCSettings
+from wnepo.envs.runtime_state import capture_env_state, restore_env_state
 
 log = logging.getLogger(__name__)
 
@@ -187,8 +189,11 @@ class MPCExpertAlgorithm(Algorithm):
         max_iterations = self.cfg.algo.get("iterations")
         run_dir = Path(self.run.run_dir)
         fields = (*ITERATIONS_FIELDS, *MPC_FIELDS)
-        with IterationWriter(run_dir, MPC_FIELDS, logger=self.run.logger, prefix="mpc") as writer:
+        with IterationWriter(run_dir, MPC_FIELDS, logger=self.run.logger, prefix="mpc",
+                             append=self.run.resuming) as writer:
             while not recorder.exhausted and (max_iterations is None or self.iteration < max_iterations):
+                if self.history:
+                    self.run.boundary(self)
                 reports = []
                 for i, env in enumerate(self.envs):
                     if recorder.exhausted:
@@ -215,9 +220,6 @@ class MPCExpertAlgorithm(Algorithm):
                            substeps_per_step=_mean(r.substeps / max(r.steps, 1) for r in reports))
                 writer.write(IterationLog(self.iteration, []), row)
                 self.iteration += 1
-                boundary = getattr(self.run, "boundary", None)  # checkpoint/resume hook where the run has one
-                if boundary is not None:
-                    boundary(self)
         self.run.summary.update({"expert": "mpc", "mpc_iterations": self.iteration})
 
     def evaluation_policy(self, trial: int) -> tuple[Any, dict]:
@@ -233,11 +235,16 @@ class MPCExpertAlgorithm(Algorithm):
         return MPCPolicy(self.expert), {"condition": i, **self.env_extra}
 
     def state_dict(self) -> dict:
+        """The last walk of each condition as a linear-Gaussian law, the iteration counter, the episode reports
+        (JSON), the expert's noise generator and the envs' simulator states."""
         out: dict[str, Any] = {"iteration": torch.tensor(self.iteration)}
         for i, c in enumerate(self.controllers):
             if c is not None:
                 for name in ("K", "k", "cov"):
                     out[f"condition{i}.controller.{name}"] = getattr(c, name)
+        out["history"] = json.dumps([[r.as_dict() for r in reports] for reports in self.history])
+        out["expert_rng"] = json.dumps(self.expert.rng.bit_generator.state)
+        out["envs"] = [capture_env_state(env) for env in self.envs]
         return out
 
     def load_state_dict(self, state: dict) -> None:
@@ -246,6 +253,11 @@ class MPCExpertAlgorithm(Algorithm):
             p = f"condition{i}.controller."
             if p + "K" in state:
                 self.controllers[i] = LinearGaussianController(state[p + "K"], state[p + "k"], state[p + "cov"])
+        if "history" in state:  # a checkpoint of a run, not only of the walks
+            self.history = [[EpisodeReport(**r) for r in reports] for reports in json.loads(state["history"])]
+            self.expert.rng.bit_generator.state = json.loads(state["expert_rng"])
+            for env, env_state in zip(self.envs, state["envs"], strict=True):
+                restore_env_state(env, env_state)
 
 
 def _mean(values) -> float:
