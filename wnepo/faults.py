@@ -50,7 +50,7 @@ class FaultCounter:
         self.total += 1
         self.consecutive += 1
         if self.consecutive >= self.limit:
-            raise RunFault(f"{self.consecutive} consecutive {self.what}s, the last at {where}")
+            raise RunFault(f"{self.what}: {self.consecutive} in a row, the last at {where}")
         if self.warn:
             log.warning("%s at %s: the step is skipped (%d in a row, the run stops at %d)", self.what, where,
                         self.consecutive, self.limit)

@@ -4,8 +4,9 @@ Hydra reports a bad override (an unknown option of a config group, a key that do
 cannot parse) over several lines; :func:`preflight` composes the config from the same overrides first and,
 when that fails, prints one line naming the override and what is allowed, then exits with status 2. A config
 that composes is then checked by :func:`wnepo.train.validate_config` (types, ranges, names) the same way.
-Sweeps (``-m``) and Hydra's own flags (``--cfg``, ``--help``...) go to Hydra unchanged; each job of a sweep
-still checks its config before it builds anything.
+With ``-m``, every value of a sweep is checked so (each sweep's values in turn, the others at their first);
+Hydra's own flags (``--cfg``, ``--help``...) go to Hydra unchecked, and each job still checks its config before
+it builds anything.
 
 Example:
     >>> check_overrides(["algo=foo"])
@@ -41,6 +42,10 @@ def check_overrides(overrides: list[str]) -> DictConfig:
         given = next((o for o in overrides if o.lstrip("+~").split("=")[0] in (group, f"hydra/{group}")), None)
         options = ", ".join(sorted(err.options or []))
         what = given.lstrip("+~") if given else f"the {group} option"
+        if not options:  # e.g. a launcher whose Hydra plugin is not installed
+            first = str(err).splitlines()[0]
+            raise ConfigError(f"{what}: {first}; is the Hydra plugin it needs installed? "
+                              f"(pip install -e \".[launchers]\")") from None
         raise ConfigError(f"{what} is unknown; valid: {options}") from None
     except OverrideParseException as err:
         first = str(err).splitlines()[0]
@@ -52,8 +57,8 @@ def check_overrides(overrides: list[str]) -> DictConfig:
             bad = next((o for o in overrides if f"'{o.split('=')[0]}'" in message.splitlines()[0]), None)
             if bad is not None:
                 raise ConfigError(_unknown_key(bad, [o for o in overrides if o != bad])) from None
-        lines = [line.strip() for line in message.splitlines() if line.strip()]
-        raise ConfigError("; ".join(lines[:2])) from None
+        lines = [line.strip()[:160] for line in message.splitlines() if line.strip()]
+        raise ConfigError(f"{' '.join(overrides)}: {'; '.join(lines[:2])}") from None
 
 
 def _unknown_key(override: str, others: list[str]) -> str:
@@ -89,20 +94,60 @@ def _fails_to_parse(override: str) -> bool:
     return False
 
 
+def sweep_checks(overrides: list[str]) -> list[list[str]] | None:
+    """The override lists that cover every value of a sweep once (each sweep's values in turn, the others at
+    their first value); None when a sweep cannot be enumerated here (Hydra then checks it)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    parser = OverridesParser.create()
+    choices = []
+    for text in overrides:
+        try:
+            override = parser.parse_override(text)
+        except HydraException:
+            choices.append([text])  # check_overrides reports it
+            continue
+        if not override.is_sweep_override():
+            choices.append([text])
+            continue
+        try:
+            values = list(override.sweep_string_iterator())
+        except HydraException:
+            return None
+        choices.append([f"{override.get_key_element()}={value}" for value in values])
+    base = [values[0] for values in choices]
+    lists = [base]
+    for i, values in enumerate(choices):
+        lists += [[*base[:i], value, *base[i + 1:]] for value in values[1:]]
+    return lists
+
+
 def preflight(argv: list[str]) -> None:
     """Check ``argv`` (``sys.argv[1:]``) as :func:`check_overrides` and :func:`wnepo.train.validate_config`
-    do; on a mistake print ``wnepo-train: <one line>`` to stderr and exit with status 2."""
-    if any(arg.startswith("-") for arg in argv):
-        return  # -m sweeps and Hydra's flags: Hydra parses them; every job validates its own config
+    do, every value of a sweep (``-m``) included; on a mistake print ``wnepo-train: <one line>`` to stderr and
+    exit with status 2. Hydra's other flags (``--cfg``, ``--help``...) go to Hydra unchecked."""
+    flags = [arg for arg in argv if arg.startswith("-")]
+    if any(flag not in ("-m", "--multirun") for flag in flags):
+        return
+    overrides = [arg for arg in argv if not arg.startswith("-")]
+    jobs = sweep_checks(overrides) if flags else [overrides]
+    if jobs is None:
+        return
     from wnepo.train import ConfigError, validate_config
 
-    try:
-        cfg = check_overrides(argv)
-        if not cfg.get("resume"):  # a resumed run continues with its checkpoint's config, checked then
-            validate_config(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]))
-    except ConfigError as err:
-        print(f"wnepo-train: {err}", file=sys.stderr)
-        sys.exit(2)
+    for job in jobs:
+        try:
+            cfg = check_overrides(job)
+            if not cfg.get("resume"):  # a resumed run continues with its checkpoint's config, checked then
+                validate_config(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]))
+        except ConfigError as err:
+            print(f"wnepo-train: {err}", file=sys.stderr)
+            sys.exit(2)
+        except Exception as err:  # anything else a bad config makes a library raise: still one line
+            first = (str(err).strip().splitlines() or [""])[0][:200]
+            print(f"wnepo-train: the config is not valid ({type(err).__name__}: {first})", file=sys.stderr)
+            sys.exit(2)
 
 
 __all__ = ["check_overrides", "preflight"]

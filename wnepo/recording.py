@@ -57,7 +57,7 @@ class EpisodeRecorder:
         self._start = time.perf_counter()
         self._steps_at_start = 0
         self.on_episode = on_episode
-        self.faults = FaultCounter("episodes ended by a simulator fault", max_consecutive_faults, warn=False)
+        self.faults = FaultCounter("episode ended by a simulator fault", max_consecutive_faults, warn=False)
         append = append and self.path.exists()
         self._file = self.path.open("a" if append else "w", newline="")
         self._writer = csv.DictWriter(self._file, fieldnames=CURVE_FIELDS)

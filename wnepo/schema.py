@@ -82,8 +82,8 @@ class DebugConfig:
 @dataclass
 class LoggerConfig:
     backend: str = "csv"
-    project: str | None = None
-    offline: bool = True
+    project: str | None = None  # wandb only
+    offline: bool | None = None  # wandb only
 
 
 @dataclass
@@ -148,11 +148,17 @@ def check_config(cfg: DictConfig) -> None:
 def _check(schema: type, values: dict, prefix: str, where: str) -> None:
     """Merge ``values`` into the structured ``schema``; the first error as one line."""
     names = {f.name: f for f in dataclasses.fields(schema)}
+    for name, f in names.items():
+        if name not in values and f.default is not None:  # a None default marks a key that may be absent
+            raise _error(f"{prefix}{name} is missing from {where} (deleted with ~{prefix}{name}?); it must be set")
     for key, value in values.items():
         if key not in names:
             raise _error(f"{prefix}{key}={value!r} is not a key of {where}; {valid_keys(key, sorted(names))}")
         nested = _dataclass_of(names[key].type, schema)
-        if nested is not None and isinstance(value, dict):
+        if nested is not None and not isinstance(value, dict):
+            keys = ", ".join(f"{prefix}{key}.{f.name}" for f in dataclasses.fields(nested))
+            raise _error(f"{prefix}{key}={value!r} must be a block of keys ({keys}), not a value")
+        if nested is not None:
             _check(nested, value, f"{prefix}{key}.", where)
     try:
         OmegaConf.merge(OmegaConf.structured(schema), values)

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from wnepo.algos import RunContext, algorithm_class
 from wnepo.checkpoint import Checkpointer, CheckpointError, RunInterrupted
@@ -124,12 +124,16 @@ ALLOWED_TARGET_PACKAGES = ("wnepo.", "torchrl.")
 
 def check_targets(cfg: DictConfig, path: str = "") -> None:
     """Refuse any ``_target_`` outside :data:`ALLOWED_TARGET_PACKAGES` in the job config."""
+    if isinstance(cfg, ListConfig):
+        for i, value in enumerate(cfg):
+            check_targets(value, f"{path}[{i}]")
+        return
     for key, value in (cfg.items() if isinstance(cfg, DictConfig) else []):
         where = f"{path}.{key}" if path else str(key)
         if key == "_target_" and not str(value).startswith(ALLOWED_TARGET_PACKAGES):
             raise ConfigError(f"{where}={value!r} is not allowed: a _target_ may only name a class of "
                               f"{' or '.join(p.rstrip('.') for p in ALLOWED_TARGET_PACKAGES)}")
-        if isinstance(value, DictConfig):
+        if isinstance(value, DictConfig | ListConfig):
             check_targets(value, where)
 
 
@@ -243,6 +247,11 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
                                 config=OmegaConf.to_yaml(cfg, resolve=True))
     if payload is not None:
         checkpointer.check(payload, checkpoint_path, cfg.algo.name)
+    else:
+        stale = checkpointer.store.clear()
+        if stale:
+            log.warning("a fresh run in %s: removed the %d checkpoints of the run that was there before (%s)",
+                        run_dir, len(stale), ", ".join(p.name for p in stale))
     logger = make_logger(cfg, run_dir)
     timing = {}
     with StopRequest() as stop, EpisodeRecorder(
@@ -257,9 +266,14 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
             print(f"wnepo-train: {message}", file=sys.stderr, flush=True)
         start = time.perf_counter()
         try:
-            algo.train()
+            if payload is None or not payload.get("training_finished", False):
+                algo.train()
+            if stop.requested:  # the signal came during the last iteration: no boundary followed it
+                raise RunInterrupted(stop.requested, checkpointer.save(algo, recorder, finished=True))
         except RunFault as err:
-            path = algo.save_checkpoint(run_dir / "checkpoints" / "fault.pt")
+            path = run_dir / "checkpoints" / "fault.pt"
+            if not path.exists() or "fault.pt" not in str(err):  # the method may have written it where it failed
+                algo.save_checkpoint(path)
             last = checkpointer.last_path.name if checkpointer.last_path else "none yet"
             raise RunFault(f"{err} (episode {recorder.episodes}, env step {recorder.env_steps}); the state at the "
                            f"fault is in {path}, the last periodic checkpoint is {last} (resume=true continues "

@@ -27,8 +27,10 @@ algo:
     min_samples_per_cluster: 40
     max_samples: 20           # trajectories pooled (the last 4 iterations at M = 5)
     strength: 1.0             # pseudo-samples m = n0
-    max_iterations: 100       # EM iterations per update, warm-started (cbfinn: 100); 5 brings the fit's share of an
-                              # iteration from ~50 % to under 20 % (benchmarks/RESULTS.md, "One iLQG iteration")
+    max_iterations: 5         # EM iterations per update, warm-started from the last mixture (cbfinn: 100). 5 takes the
+                              # fit from ~50 % of an iteration to under 20 % with the same controllers over 8
+                              # iterations (benchmarks/RESULTS.md, "iLQG iteration wall-time split"); results
+                              # recorded before this default say algo.prior.max_iterations=100
   init:                       # PD stance controller around each condition's initial pose (the feasibility study's)
     kp: 3.0                   # N*m/rad (1 normalised action unit per rad at the biped's gear 3)
     kd: 0.1                   # N*m*s/rad

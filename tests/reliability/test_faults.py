@@ -139,7 +139,7 @@ def test_a_run_with_simulator_blow_ups_completes_and_counts_them(tmp_path, monke
 
 def test_repeated_simulator_blow_ups_stop_the_run_after_a_checkpoint(tmp_path, monkeypatch):
     poison_biped_every_episode(monkeypatch, step=3)
-    with pytest.raises(RunFault, match=r"3 consecutive episodes ended by a simulator fault.*fault\.pt"):
+    with pytest.raises(RunFault, match=r"episode ended by a simulator fault: 3 in a row.*fault\.pt"):
         run_training(compose_config("algo=ppo", "faults.max_consecutive=3"), tmp_path)
     state = torch.load(tmp_path / "checkpoints" / "fault.pt", weights_only=True)
     assert state["algo"] == "ppo" and len(curve(tmp_path)) == 3
@@ -177,7 +177,7 @@ def test_a_non_finite_loss_skips_its_step_with_a_warning(tmp_path, monkeypatch, 
 
 def test_repeated_non_finite_losses_stop_the_run_after_a_checkpoint(tmp_path, monkeypatch):
     nan_losses(monkeypatch, first=10**6)
-    with pytest.raises(RunFault, match=r"4 consecutive non-finite PPO losss?.*update 1.*fault\.pt"):
+    with pytest.raises(RunFault, match=r"non-finite PPO loss: 4 in a row, the last at update 1.*fault\.pt"):
         run_training(compose_config("algo=ppo", "faults.max_consecutive=4"), tmp_path)
     assert (tmp_path / "checkpoints" / "fault.pt").is_file()
 
@@ -211,3 +211,12 @@ def test_non_finite_dynamics_fit_inputs_and_an_indefinite_quu_are_absorbed(tmp_p
     assert all(math.isfinite(float(r["eta"])) for r in rows)
     state = torch.load(tmp_path / "checkpoints" / "final.pt", weights_only=True)["state"]
     assert all(bool(torch.isfinite(state[f"controller.{n}"]).all()) for n in ("K", "k", "cov"))
+
+
+def test_repeated_non_finite_imitation_losses_stop_the_run_after_a_checkpoint(tmp_path, monkeypatch):
+    from wnepo.gps import imitation
+
+    monkeypatch.setattr(imitation, "_weighted_quadratic", lambda *args: torch.tensor(math.nan, requires_grad=True))
+    with pytest.raises(RunFault, match=r"non-finite imitation loss: 3 in a row.*fault\.pt"):
+        run_training(compose_config("algo=gps", "faults.max_consecutive=3"), tmp_path)
+    assert (tmp_path / "checkpoints" / "fault.pt").is_file()

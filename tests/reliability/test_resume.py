@@ -31,6 +31,9 @@ def reference_runs(tmp_path_factory):
 def assert_same_run(resumed, reference):
     assert (resumed / "results.json").read_bytes() == (reference / "results.json").read_bytes()
     assert (resumed / "curve.csv").read_bytes() == (reference / "curve.csv").read_bytes()
+    # the checkpoints fall where the uninterrupted run's fell
+    names = sorted(p.name for p in (resumed / "checkpoints").glob("ckpt_*.pt"))
+    assert names == sorted(p.name for p in (reference / "checkpoints").glob("ckpt_*.pt"))
     episodes = episodes_in(resumed / "curve.csv")
     assert episodes == list(range(1, len(episodes) + 1)), "an episode was lost or counted twice"
 
@@ -44,8 +47,11 @@ def kill_and_resume(tmp_path, algo):
     newest = torch.load(checkpoints[-1], weights_only=True)
     # killed in the middle of an iteration: episodes were recorded after the newest checkpoint
     assert newest["recorder"]["episodes"] < KILL_AT == len(episodes_in(run_dir / "curve.csv"))
+    hydra_record = (run_dir / ".hydra" / "overrides.yaml").read_text()
     resumed = train(run_dir, algo, "resume=true")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
+    # Hydra rewrote .hydra/ for the resuming command; the run's own record is put back
+    assert (run_dir / ".hydra" / "overrides.yaml").read_text() == hydra_record
     expected = f"resumed from checkpoints/{checkpoints[-1].name} (episode {newest['recorder']['episodes']}"
     assert expected in resumed.stderr
     return run_dir
@@ -113,3 +119,12 @@ def test_the_mpc_expert_killed_then_resumed_ends_as_an_uninterrupted_run(tmp_pat
     resumed = train(run_dir, "ilqg", *MPC_ARGS, "resume=true")
     assert resumed.returncode == 0 and "resumed from checkpoints/ckpt_" in resumed.stderr, resumed.stderr[-3000:]
     assert_same_run(run_dir, reference)
+
+
+def test_a_fresh_run_in_the_directory_of_another_removes_its_checkpoints(tmp_path):
+    run_dir = tmp_path / "run"
+    (run_dir / "checkpoints").mkdir(parents=True)
+    (run_dir / "checkpoints" / "ckpt_000099.pt").write_bytes(b"an earlier run's")
+    done = train(run_dir, "ppo", "budget.episodes=40")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert not (run_dir / "checkpoints" / "ckpt_000099.pt").exists()

@@ -259,13 +259,13 @@ class Guidance:
         while not recorder.exhausted:
             if not self.imitation_budget_left():
                 return "imitation budget"
-            if self.history:
-                self.run.boundary(self.algorithm)
             entry = self.iterate("imitation")
             if entry is None:
                 return None
             if converged(entry):
                 return "converged"
+            if not recorder.exhausted:
+                self.run.boundary(self.algorithm)
         return None
 
     def iterate(self, phase: str, *, imitate: bool = True) -> GPSIterationLog | None:
@@ -416,10 +416,11 @@ class GPSAlgorithm(Algorithm):
         try:
             while not recorder.exhausted and (max_iterations is None or
                                               self.guidance.trainer.iteration < max_iterations):
-                if self.guidance.history:
-                    self.run.boundary(self)
                 if self.guidance.iterate("imitation") is None:
                     break
+                if not recorder.exhausted and (max_iterations is None
+                                               or self.guidance.trainer.iteration < max_iterations):
+                    self.run.boundary(self)
         finally:
             self.guidance.close()
 

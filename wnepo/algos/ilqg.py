@@ -1069,8 +1069,6 @@ class ILQGAlgorithm(Algorithm):
             converged = bool(self.history) and bool(self.history[-1].converged) and a.stop_when_converged
             while not converged and not recorder.exhausted and (max_iterations is None
                                                                 or self.trainer.iteration < max_iterations):
-                if self.history:
-                    self.run.boundary(self)
                 entry = self.trainer.step(
                     self.envs,
                     record=lambda td: recorder.record_episode(td, source="controller"),
@@ -1084,6 +1082,8 @@ class ILQGAlgorithm(Algorithm):
                 writer.write(entry, controller_row(entry, recorder))
                 if entry.converged and a.stop_when_converged:
                     break
+                if not recorder.exhausted and (max_iterations is None or self.trainer.iteration < max_iterations):
+                    self.run.boundary(self)
         self._summarise()
         if self.history:
             plot_fig4(self.history, run_dir / "fig4.png", title=f"ilqg ({self.cfg.control.dynamics} dynamics), "

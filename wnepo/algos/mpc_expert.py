@@ -192,8 +192,6 @@ class MPCExpertAlgorithm(Algorithm):
         with IterationWriter(run_dir, MPC_FIELDS, logger=self.run.logger, prefix="mpc",
                              append=self.run.resuming) as writer:
             while not recorder.exhausted and (max_iterations is None or self.iteration < max_iterations):
-                if self.history:
-                    self.run.boundary(self)
                 reports = []
                 for i, env in enumerate(self.envs):
                     if recorder.exhausted:
@@ -220,6 +218,8 @@ class MPCExpertAlgorithm(Algorithm):
                            substeps_per_step=_mean(r.substeps / max(r.steps, 1) for r in reports))
                 writer.write(IterationLog(self.iteration, []), row)
                 self.iteration += 1
+                if not recorder.exhausted and (max_iterations is None or self.iteration < max_iterations):
+                    self.run.boundary(self)
         self.run.summary.update({"expert": "mpc", "mpc_iterations": self.iteration})
 
     def evaluation_policy(self, trial: int) -> tuple[Any, dict]:

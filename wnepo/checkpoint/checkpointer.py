@@ -22,6 +22,15 @@ log = logging.getLogger(__name__)
 FORMAT = 1
 
 
+#: Hydra's record of a run, kept in each checkpoint so that a resumed run's ``.hydra/`` stays the run's own.
+HYDRA_FILES = ("config.yaml", "overrides.yaml", "hydra.yaml")
+
+
+def read_hydra_files(run_dir: Path) -> dict[str, str]:
+    folder = Path(run_dir) / ".hydra"
+    return {name: (folder / name).read_text() for name in HYDRA_FILES if (folder / name).is_file()}
+
+
 class RunInterrupted(Exception):
     """A stop signal ended the run at an iteration boundary, after writing ``path``."""
 
@@ -54,6 +63,7 @@ class Checkpointer:
         self.every = every
         self.stop = stop
         self.config = config
+        self.hydra_files = read_hydra_files(self.run_dir)
         self.boundaries = 0
         self.last_path: Path | None = None
 
@@ -66,14 +76,16 @@ class Checkpointer:
         if requested:
             raise RunInterrupted(requested, self.last_path)
 
-    def payload(self, algo, recorder) -> dict:
-        """Everything the run needs to continue: tensors and plain data only."""
-        return {"format": FORMAT, "algo": algo.name, "config": self.config, "boundaries": self.boundaries,
+    def payload(self, algo, recorder, finished: bool = False) -> dict:
+        """Everything the run needs to continue: tensors and plain data only. ``finished``: training is over
+        (a signal came during its last iteration); a resumed run goes on to the evaluation."""
+        return {"format": FORMAT, "algo": algo.name, "config": self.config, "hydra_files": self.hydra_files,
+                "boundaries": self.boundaries, "training_finished": finished,
                 "state": algo.run_state_dict(), "recorder": recorder.state_dict(), "rng": capture_rng(),
                 "summary": json.dumps(algo.run.summary), "files": file_sizes(self.run_dir)}
 
-    def save(self, algo, recorder) -> Path:
-        self.last_path = self.store.save(self.payload(algo, recorder), self.boundaries)
+    def save(self, algo, recorder, finished: bool = False) -> Path:
+        self.last_path = self.store.save(self.payload(algo, recorder, finished), self.boundaries)
         log.info("checkpoint %s (episode %d, env step %d)", self.last_path.name, recorder.episodes,
                  recorder.env_steps)
         return self.last_path
@@ -106,6 +118,10 @@ class Checkpointer:
         the line the run logs."""
         algo.load_state_dict(payload["state"])
         recorder.load_state_dict(payload["recorder"])
+        # Hydra rewrote RUN_DIR/.hydra/ for the resuming command (resume=true): put the run's own files back
+        self.hydra_files = dict(payload.get("hydra_files") or {})
+        for name, text in self.hydra_files.items():
+            (self.run_dir / ".hydra" / name).write_text(text)
         algo.run.summary.clear()
         algo.run.summary.update(json.loads(payload["summary"]))
         restore_rng(payload["rng"])

@@ -5,10 +5,11 @@ TensorDict that holds the next step's observation, step count and trajectory id)
 state (:mod:`wnepo.envs.runtime_state`). TorchRL does not save the carrier or the env's runtime state itself
 (``Collector.load_state_dict`` starts a fresh trajectory), hence the private attributes read here; the resume
 tests fail if a TorchRL release moves them. Collectors that define ``runtime_state_dict`` /
-``load_runtime_state_dict`` (:mod:`wnepo.collectors`) save themselves. Multi-process collectors keep their envs
-in worker processes: their in-flight episodes are not saved, and a resumed run restarts them (the episode
-recorder drops their unfinished parts; no finished episode is lost or counted twice, but the run no longer
-repeats the uninterrupted one exactly).
+``load_runtime_state_dict`` (:mod:`wnepo.collectors`, every ``collector.backend``) save themselves. TorchRL's
+``MultiSyncCollector`` (``collector.fast=false`` with several workers) keeps its envs in worker processes: its
+in-flight episodes are not saved, and a resumed run restarts them (the episode recorder drops their
+unfinished parts; no finished episode is lost or counted twice, but the run no longer repeats the
+uninterrupted one exactly).
 """
 
 from __future__ import annotations

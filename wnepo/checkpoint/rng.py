@@ -1,4 +1,4 @@
-"""The process-wide random generators (torch's, NumPy's legacy global, Python's) as plain data.
+"""The process-wide random generators (torch's CPU and CUDA, NumPy's legacy global, Python's) as plain data.
 
 Example:
     >>> import random, torch
@@ -18,12 +18,13 @@ import torch
 
 
 def capture_rng() -> dict:
-    """``{"torch": uint8 tensor, "numpy": {...}, "python": tuple}`` of the global generators."""
+    """``{"torch": uint8 tensor, "numpy": {...}, "python": tuple, "cuda": [uint8 tensor per device]}``."""
     name, keys, pos, has_gauss, cached = np.random.get_state()
     return {"torch": torch.get_rng_state(),
             "numpy": {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
                       "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
-            "python": random.getstate()}
+            "python": random.getstate(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []}
 
 
 def restore_rng(state: dict) -> None:
@@ -34,6 +35,8 @@ def restore_rng(state: dict) -> None:
                          n["cached_gaussian"]))
     version, internal, gauss = state["python"]
     random.setstate((version, tuple(internal), gauss))
+    if state.get("cuda") and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
 
 
 __all__ = ["capture_rng", "restore_rng"]

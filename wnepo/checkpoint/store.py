@@ -59,6 +59,13 @@ class CheckpointStore:
             old.unlink(missing_ok=True)
         return path
 
+    def clear(self) -> list[Path]:
+        """Remove the periodic checkpoints present (a fresh run in a directory of an earlier one); returns them."""
+        found = self.candidates()
+        for path in found:
+            path.unlink(missing_ok=True)
+        return found
+
     def candidates(self) -> list[Path]:
         """The periodic checkpoints present, newest (highest index) first."""
         if not self.directory.is_dir():

@@ -3,7 +3,8 @@
 MuJoCo signals a diverging simulation by warnings (dm_control raises them as ``PhysicsError``) or by
 non-finite numbers. :func:`guard_simulator` makes a dm_control ``Environment`` catch both at every control
 step: a step that raises, or that yields a non-finite state, observation or reward, or that was given a
-non-finite action, is undone (the physics goes back to its state before the step), and the episode ends there
+non-finite action, is undone (the physics and the task's arrays go back to their state before the step), and the
+episode ends there
 as *terminated* with reward 0 and the observation of that restored, finite state; its ``"sim_fault"``
 observation is 1 (0 on every other step), so that ``curve.csv`` counts it (column ``fault``) and nothing
 non-finite reaches a buffer or a loss. Each fault is logged as a warning that names the step and the cause.
@@ -63,6 +64,7 @@ def _guarded_step(self, action):
         return self.reset()
     physics = self.physics
     before, time, steps = physics.get_state().copy(), float(physics.data.time), self._step_count
+    task_arrays = {k: v.copy() for k, v in vars(self.task).items() if isinstance(v, np.ndarray)}
     cause = None
     if not np.isfinite(np.asarray(action, dtype=np.float64)).all():
         cause = "a non-finite action"
@@ -80,6 +82,8 @@ def _guarded_step(self, action):
     with physics.reset_context():
         physics.set_state(before)
     physics.data.time = time
+    for k, v in task_arrays.items():  # e.g. the biped's last action, part of its observation
+        setattr(self.task, k, v)
     self.task._wnepo_sim_fault = True
     self._step_count = steps + 1
     self._reset_next_step = True

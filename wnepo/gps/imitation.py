@@ -96,7 +96,8 @@ def train_policy_mean(
 
     Raises:
         ValueError: wrong shapes, non-finite or non-positive inputs (naming the argument).
-        FloatingPointError: the loss was non-finite on every mini-batch of an epoch (naming the epoch).
+        FloatingPointError: without ``faults``, the loss was non-finite on every mini-batch of an epoch (naming
+            the epoch).
         wnepo.faults.RunFault: ``faults``' limit of consecutive non-finite losses was reached.
     """
     params = list(actor.parameters())
@@ -153,7 +154,7 @@ def train_policy_mean(
             loss.backward()
             optimizer.step()
             stepped += 1
-        if stepped == 0:
+        if stepped == 0 and faults is None:  # with a counter, the skipped steps count towards its limit
             raise FloatingPointError(
                 f"train_policy_mean: the imitation loss became non-finite in epoch {epoch} of {epochs} "
                 "(check the targets' and precisions' scale, or lower the learning rate)"

@@ -49,7 +49,7 @@ from wnepo.algos.ilqg import IterationLog, Samples, _CaptureWarnings
 from wnepo.buffers import SOURCE_CONTROLLER, TRAJ_SOURCE_KEY
 from wnepo.control import PolicyTerm
 from wnepo.envs.runtime_state import capture_env_state, restore_env_state
-from wnepo.faults import FaultCounter
+from wnepo.faults import FaultCounter, RunFault
 from wnepo.gps.badmm import dual_step, gaussian_kl, policy_covariance, policy_targets, update_nu
 from wnepo.gps.imitation import train_policy_mean
 from wnepo.gps.policy_fit import PolicyPriorGMM, linearize_policy
@@ -63,8 +63,9 @@ BUFFER_KEYS = ("observation", "action", "action_log_prob", ("next", "observation
 CONTROLLER_TRAJ_ID_OFFSET = 1 << 40
 
 
-class NonFinitePolicyError(FloatingPointError):
-    """The policy network returned a non-finite action; the message names the iteration and the observation."""
+class NonFinitePolicyError(RunFault, FloatingPointError):
+    """The policy network returned a non-finite action; the message names the iteration and the observation.
+    A :class:`~wnepo.faults.RunFault`: the run stops after writing ``checkpoints/fault.pt``."""
 
 
 @dataclass(frozen=True)
@@ -447,6 +448,7 @@ class BADMMTrainer:
                 "policy_cov": self.policy_cov.clone(), "imitated": torch.tensor(self.imitated),
                 "optimizer": self.optimizer.state_dict(), "episodes": torch.tensor(self._episodes),
                 "generator": self.generator.get_state(), "priors": [prior.state_dict() for prior in self.priors],
+                "loss_faults": torch.tensor([self.loss_faults.total, self.loss_faults.consecutive]),
                 "policy_envs": [capture_env_state(env) for env in self.policy_envs or []]}
 
     def load_state_dict(self, state: dict) -> None:
@@ -462,6 +464,7 @@ class BADMMTrainer:
         self._episodes = int(state["episodes"])
         if "generator" in state:  # checkpoints of runs, not only of trained policies
             self.generator.set_state(state["generator"])
+            self.loss_faults.total, self.loss_faults.consecutive = (int(v) for v in state["loss_faults"])
             self.priors = [prior.with_state(p) for prior, p in zip(self.priors, state["priors"], strict=True)]
             for env, env_state in zip(self.policy_envs or [], state["policy_envs"], strict=True):
                 restore_env_state(env, env_state)
