@@ -87,6 +87,10 @@ def validate_config(cfg: DictConfig) -> None:
     from wnepo.collectors.backends import validate_collector_config
 
     validate_collector_config(cfg.collector)  # backend, num_workers, fast, ray
+    expert = (cfg.get("expert") or {}).get("name", "lqr")
+    if expert != "lqr" and cfg.algo.name != "ilqg":
+        raise ConfigError(f"expert={expert} is used by algo=ilqg only, not algo={cfg.algo.name}: the guided methods "
+                          f"cannot imitate MPC episodes yet (their controllers are the lqr expert's)")
     if cfg.faults.max_consecutive < 1:
         raise ConfigError(f"faults.max_consecutive={cfg.faults.max_consecutive!r} must be an integer >= 1")
     if cfg.checkpoint.every < 0:

@@ -63,6 +63,8 @@ BAD = [
     (["debug.sigkill_at_episode=0"], ["debug.sigkill_at_episode=0", ">= 1"]),
     (["+algo._target_=os.system"], ["algo._target_='os.system'", "wnepo or torchrl"]),
     (["deterministic=true", "collector.num_workers=2"], ["collector.num_workers=2", "deterministic=true"]),
+    (["algo=wnepo", "expert=mpc"], ["expert=mpc", "algo=ilqg only", "algo=wnepo"]),
+    (["collector.backend=slurm"], ["collector.backend='slurm'", "local", "process", "ray"]),
 ]
 
 
