@@ -42,6 +42,13 @@ class FaultCounter:
         self.what, self.limit, self.warn = what, int(limit), warn
         self.total = self.consecutive = 0
 
+    def state_dict(self) -> list[int]:
+        """``[total, consecutive]``: what a resumed run needs to go on counting."""
+        return [self.total, self.consecutive]
+
+    def load_state_dict(self, state) -> None:
+        self.total, self.consecutive = (int(v) for v in state)
+
     def record(self, ok: bool, where: str) -> bool:
         """One outcome at ``where``; returns ``ok``. A fault is logged; the ``limit``-th in a row raises."""
         if ok:

@@ -29,14 +29,13 @@ def check_overrides(overrides: list[str]) -> DictConfig:
     Raises:
         wnepo.train.ConfigError: one line naming the bad override and what is allowed.
     """
-    from hydra import compose, initialize_config_module
     from hydra.errors import HydraException, MissingConfigException, OverrideParseException
 
+    from wnepo.schema import compose_packaged
     from wnepo.train import ConfigError
 
     try:
-        with initialize_config_module("wnepo.conf", version_base="1.3"):
-            return compose("config", overrides=list(overrides), return_hydra_config=True)
+        return compose_packaged(list(overrides), return_hydra_config=True)
     except MissingConfigException as err:
         group = _missing_group(err)
         given = next((o for o in overrides if o.lstrip("+~").split("=")[0] in (group, f"hydra/{group}")), None)

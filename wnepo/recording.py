@@ -24,6 +24,12 @@ from wnepo.metrics import EpisodeMetrics, episode_metrics
 CURVE_FIELDS = ("episode", "env_steps", "source", "return", "distance_m", "steps", "effort", "fell", "fault")
 
 
+def open_log(path: Path, append: bool):
+    """``(file, needs_header)``: ``path`` opened to append to (a resumed run's existing log) or anew."""
+    append = append and path.exists() and path.stat().st_size > 0
+    return path.open("a" if append else "w", newline=""), not append
+
+
 class EpisodeRecorder:
     """Writes ``curve.csv``, logs the learning curve and enforces the episode / env-step budget.
 
@@ -58,10 +64,9 @@ class EpisodeRecorder:
         self._steps_at_start = 0
         self.on_episode = on_episode
         self.faults = FaultCounter("episode ended by a simulator fault", max_consecutive_faults, warn=False)
-        append = append and self.path.exists()
-        self._file = self.path.open("a" if append else "w", newline="")
+        self._file, header = open_log(self.path, append)
         self._writer = csv.DictWriter(self._file, fieldnames=CURVE_FIELDS)
-        if not append:
+        if header:
             self._writer.writeheader()
         self._bar = tqdm(total=max_episodes, unit="ep", desc="train", disable=not progress, dynamic_ncols=True)
 
@@ -127,14 +132,14 @@ class EpisodeRecorder:
     def state_dict(self) -> dict:
         """Counters, the rows so far and the pending partial episodes, as tensors and plain data."""
         return {"episodes": self.episodes, "env_steps": self.env_steps, "history": [dict(r) for r in self.history],
-                "faults": [self.faults.total, self.faults.consecutive],
+                "faults": self.faults.state_dict(),
                 "pending": {int(k): [tensordict_to_plain(p) for p in parts] for k, parts in self._pending.items()}}
 
     def load_state_dict(self, state: dict) -> None:
         """Inverse of :meth:`state_dict` (``curve.csv`` must already be cut back to ``state``'s rows)."""
         self.episodes, self.env_steps = int(state["episodes"]), int(state["env_steps"])
         self.history = [dict(r) for r in state["history"]]
-        self.faults.total, self.faults.consecutive = (int(v) for v in state["faults"])
+        self.faults.load_state_dict(state["faults"])
         self._pending = {int(k): [tensordict_from_plain(p) for p in parts] for k, parts in state["pending"].items()}
         self._steps_at_start = self.env_steps
         self._bar.reset(total=self.max_episodes)

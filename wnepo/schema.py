@@ -225,16 +225,16 @@ def _error(message: str) -> Exception:
     return ConfigError(message)
 
 
-def compose_packaged(overrides: list[str]) -> DictConfig:
+def compose_packaged(overrides: list[str], return_hydra_config: bool = False) -> DictConfig:
     """The packaged config (``wnepo.conf``) composed with ``overrides``, inside a running Hydra app (which has
     already initialised Hydra on that config) or outside one."""
     from hydra import compose, initialize_config_module
     from hydra.core.global_hydra import GlobalHydra
 
     if GlobalHydra.instance().is_initialized():
-        return compose("config", overrides=overrides)
+        return compose("config", overrides=overrides, return_hydra_config=return_hydra_config)
     with initialize_config_module("wnepo.conf", version_base="1.3"):
-        return compose("config", overrides=overrides)
+        return compose("config", overrides=overrides, return_hydra_config=return_hydra_config)
 
 
 @functools.cache

@@ -87,6 +87,7 @@ from wnepo.control import (
 from wnepo.control.biped_cost import BipedCost, BipedShaping
 from wnepo.control.mujoco_dynamics import ControlStepModel, known_dynamics
 from wnepo.envs.runtime_state import capture_env_state, restore_env_state
+from wnepo.recording import open_log
 from wnepo.report import ITERATIONS_FIELDS
 
 log = logging.getLogger(__name__)
@@ -813,12 +814,6 @@ def controller_row(entry: IterationLog, recorder) -> dict:
         else:
             row[name] = entry.mean(name)
     return row
-
-
-def open_log(path: Path, append: bool):
-    """``(file, needs_header)``: ``path`` opened to append to (a resumed run's existing log) or anew."""
-    append = append and path.exists() and path.stat().st_size > 0
-    return path.open("a" if append else "w", newline=""), not append
 
 
 class IterationWriter:

@@ -359,7 +359,7 @@ class PPOAlgorithm(Algorithm):
                 "actor_optimizer": self.actor_optimizer.state_dict(),
                 "critic_optimizer": self.critic_optimizer.state_dict(),
                 "obs_normalizer": self.normalizer.state_dict(), "updates": self.updates,
-                "loss_faults": [self.loss_faults.total, self.loss_faults.consecutive],
+                "loss_faults": self.loss_faults.state_dict(),
                 **({"collector": collector_state(self._collector)} if self._collector is not None else {})}
 
     def load_state_dict(self, state: dict) -> None:
@@ -371,4 +371,4 @@ class PPOAlgorithm(Algorithm):
         self.updates = int(state["updates"])
         self._collector_state = state.get("collector")
         if "loss_faults" in state:
-            self.loss_faults.total, self.loss_faults.consecutive = (int(v) for v in state["loss_faults"])
+            self.loss_faults.load_state_dict(state["loss_faults"])

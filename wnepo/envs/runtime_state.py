@@ -40,6 +40,8 @@ import mujoco
 import numpy as np
 import torch
 
+from wnepo.checkpoint.rng import random_state_from_plain, random_state_to_plain
+
 #: Model fields a task may change at reset (the biped's contact parameters live in ``geom_solref``).
 MODEL_FIELDS = ("geom_solref", "geom_solimp", "geom_friction")
 
@@ -63,7 +65,7 @@ def capture_env_state(env) -> dict:
 
     Returns:
         ``{"physics": float64 (mj_stateSize,), "model": {field: float64 (ngeom, k)}, "step_count": int,
-        "reset_next_step": bool, "random": {"keys": int64 (624,), "pos": int, "has_gauss": int,
+        "reset_next_step": bool, "random": {"name", "keys": int64 (624,), "pos": int, "has_gauss": int,
         "cached_gaussian": float}, "task": {attribute: tensor}, "task_scalars": {attribute: bool | int | float}}``.
     """
     dm_env = dm_env_of(env)
@@ -71,16 +73,15 @@ def capture_env_state(env) -> dict:
     model, data = physics.model.ptr, physics.data.ptr
     flat = np.empty(mujoco.mj_stateSize(model, _INTEGRATION))
     mujoco.mj_getState(model, data, flat, _INTEGRATION)
-    name, keys, pos, has_gauss, cached = task.random.get_state()
-    if name != "MT19937":
-        raise ValueError(f"task.random uses the bit generator {name!r}; only MT19937 is supported")
+    random_state = task.random.get_state()
+    if random_state[0] != "MT19937":
+        raise ValueError(f"task.random uses the bit generator {random_state[0]!r}; only MT19937 is supported")
     return {
         "physics": torch.from_numpy(flat),
         "model": {f: torch.from_numpy(np.array(getattr(model, f))) for f in MODEL_FIELDS},
         "step_count": int(dm_env._step_count),
         "reset_next_step": bool(dm_env._reset_next_step),
-        "random": {"keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos), "has_gauss": int(has_gauss),
-                   "cached_gaussian": float(cached)},
+        "random": random_state_to_plain(random_state),
         "task": {k: torch.from_numpy(v.copy()) for k, v in vars(task).items() if isinstance(v, np.ndarray)},
         "task_scalars": {k: v for k, v in vars(task).items() if type(v) in (bool, int, float)},
     }
@@ -105,10 +106,8 @@ def restore_env_state(env, state: dict) -> None:
     mujoco.mj_forward(model, data)
     dm_env._step_count = int(state["step_count"])
     dm_env._reset_next_step = bool(state["reset_next_step"])
-    rnd = state["random"]
     random = np.random.RandomState()
-    random.set_state(("MT19937", rnd["keys"].numpy().astype(np.uint32), int(rnd["pos"]), int(rnd["has_gauss"]),
-                      float(rnd["cached_gaussian"])))
+    random.set_state(random_state_from_plain(state["random"]))
     task._random = random
     for k, v in state["task"].items():
         setattr(task, k, v.numpy().copy())

@@ -448,7 +448,7 @@ class BADMMTrainer:
                 "policy_cov": self.policy_cov.clone(), "imitated": torch.tensor(self.imitated),
                 "optimizer": self.optimizer.state_dict(), "episodes": torch.tensor(self._episodes),
                 "generator": self.generator.get_state(), "priors": [prior.state_dict() for prior in self.priors],
-                "loss_faults": torch.tensor([self.loss_faults.total, self.loss_faults.consecutive]),
+                "loss_faults": self.loss_faults.state_dict(),
                 "policy_envs": [capture_env_state(env) for env in self.policy_envs or []]}
 
     def load_state_dict(self, state: dict) -> None:
@@ -464,7 +464,7 @@ class BADMMTrainer:
         self._episodes = int(state["episodes"])
         if "generator" in state:  # checkpoints of runs, not only of trained policies
             self.generator.set_state(state["generator"])
-            self.loss_faults.total, self.loss_faults.consecutive = (int(v) for v in state["loss_faults"])
+            self.loss_faults.load_state_dict(state["loss_faults"])
             self.priors = [prior.with_state(p) for prior, p in zip(self.priors, state["priors"], strict=True)]
             for env, env_state in zip(self.policy_envs or [], state["policy_envs"], strict=True):
                 restore_env_state(env, env_state)
