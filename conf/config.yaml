@@ -5,7 +5,7 @@ defaults:
   - algo: wnepo
   - buffer: weighted
   - logger: csv
-  - expert: lqr                     # algo=ilqg's expert: lqr | mpc (conf/expert/)
+  - expert: lqr                     # the trajectory methods' expert: lqr | mpc (conf/expert/)
   - override hydra/launcher: local   # multirun (-m) runs jobs in parallel; also: ray, slurm
   - _self_
 
@@ -48,9 +48,9 @@ video: true           # render one evaluation walk into the run directory where 
 
 hydra:
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${algo.name}_${env.name}_s${seed}
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${algo.name}${expert.run_suffix}_${env.name}_s${seed}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${algo.name}_${env.name}_s${seed}
+    subdir: ${algo.name}${expert.run_suffix}_${env.name}_s${seed}
   job:
     chdir: false

@@ -143,17 +143,19 @@ def _walk(right, left):
 
 
 def make_run(sweep, name, *, algo, seed, distance=None, fall_rate=0.0, effort=10.0, returns=None, walk=None,
-             env="biped", results_text=None, iterations=None, imitation=None, video=None):
+             env="biped", results_text=None, iterations=None, imitation=None, video=None, expert=None):
     run = sweep / name
     (run / ".hydra").mkdir(parents=True)
-    (run / ".hydra" / "config.yaml").write_text(f"algo:\n  name: {algo}\nenv:\n  name: {env}\nseed: {seed}\n")
+    expert_block = f"expert:\n  name: {expert}\n" if expert else ""
+    (run / ".hydra" / "config.yaml").write_text(f"algo:\n  name: {algo}\nenv:\n  name: {env}\nseed: {seed}\n"
+                                                f"{expert_block}")
     if results_text is not None:
         (run / "results.json").write_text(results_text)
     elif distance is not None:
         (run / "results.json").write_text(json.dumps({
             "algo": algo, "env": env, "seed": seed, "episodes": len(returns), "env_steps": 400 * len(returns),
             "eval_distance_m_mean": distance, "eval_distance_m_std": 0.1, "eval_return_mean": 100.0,
-            "eval_fall_rate": fall_rate, "eval_effort_mean": effort}))
+            "eval_fall_rate": fall_rate, "eval_effort_mean": effort, **({"expert": expert} if expert else {})}))
     if returns is not None:
         _write_csv(run / "curve.csv", [{"episode": e, "env_steps": 400 * e, "source": "policy", "return": r,
                                         "distance_m": 0.0, "steps": 400, "effort": 0.0, "fell": False}
@@ -317,3 +319,20 @@ def test_runs_of_several_environments_get_one_report_each(tmp_path, capsys):
     assert main([str(sweep), "--env", "walker-walk", "--out", str(tmp_path / "walker")]) == 0
     assert read_table(tmp_path / "walker" / "table3.csv")[-1]["distance_m_mean"] == "0.2"
     assert main([str(sweep), "--env", "cheetah"]) == 2
+
+
+def test_runs_with_the_mpc_expert_are_their_own_methods_beside_the_default_experts(tmp_path):
+    sweep = tmp_path / "sweep"
+    for seed in (0, 1):
+        make_run(sweep, f"gps_biped_s{seed}", algo="gps", seed=seed, distance=0.1, returns=[1.0, 2.0])
+        make_run(sweep, f"gps_mpc_biped_s{seed}", algo="gps", seed=seed, distance=0.5 + seed, returns=[1.0, 2.0],
+                 expert="mpc")
+    make_run(sweep, "ilqg_mpc_biped_s0", algo="ilqg", seed=0, expert="mpc", returns=[1.0])  # no results.json
+    assert main([str(sweep)]) == 0
+    rows = [r for r in read_table(sweep / "report" / "table3.csv") if r["method"] in ("ilqg", "gps", "gps+mpc")]
+    assert [(r["method"], r["label"], r["source"]) for r in rows] == [
+        ("ilqg", "iLQG", "paper"), ("gps", "GPS", "measured"), ("gps", "GPS", "paper"),
+        ("gps+mpc", "GPS (MPC expert)", "measured")]
+    assert float(rows[-1]["distance_m_mean"]) == 1.0 and rows[-1]["seeds"] == "2"
+    runs = read_table(sweep / "report" / "runs.csv")
+    assert {r["run"]: r["algo"] for r in runs}["ilqg_mpc_biped_s0"] == "ilqg+mpc"  # listed as left out

@@ -151,3 +151,17 @@ def test_tensorboard_logger_writes_events(tmp_path):
                          "env.options.time_limit=0.5")
     run_training(cfg, tmp_path)
     assert list((tmp_path / "logs").rglob("events.out.tfevents.*"))
+
+
+@pytest.mark.parametrize("algo", ["ilqg", "gps", "we_gps", "ppo", "we_ppo", "wnepo", "gps_ppo"])
+def test_the_paper_experiment_validates_for_each_of_the_seven_methods(algo):
+    """+experiment=paper sets the network methods' learning rates and mini-batch for the whole sweep; algo=ilqg,
+    which has no network, accepts and ignores them (its schema would refuse them as unknown keys otherwise)."""
+    from wnepo.train import validate_config
+
+    with initialize_config_module("wnepo.conf", version_base="1.3"):
+        cfg = compose("config", overrides=["+experiment=paper", f"algo={algo}"])
+    validate_config(cfg)
+    assert cfg.buffer.capacity == 600 and cfg.eval.trials == 30
+    if algo != "ilqg":
+        assert cfg.algo.lr_actor == 1e-4 and cfg.algo.mini_batch_size == 500

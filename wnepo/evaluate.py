@@ -101,7 +101,7 @@ def evaluate_run(run_dir: Path, *, trials: int | None = None, progress: bool = T
     checkpoint = run_dir / "checkpoints" / "final.pt"
     if checkpoint.is_file():
         algo.load_checkpoint(checkpoint)
-    n = int(trials if trials is not None else cfg.eval.trials)
+    n = int(trials if trials is not None else algo.evaluation_trials(int(cfg.eval.trials)))
     results = evaluate_policy(algo.evaluation_policy, cfg.env.name, trials=n,
                               seed=int(cfg.seed) + int(cfg.eval.seed_offset),
                               env_options=OmegaConf.to_container(cfg.env.options) or {}, progress=progress)

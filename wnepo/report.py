@@ -65,6 +65,8 @@ IMITATION_FIELDS = ("iteration", "epoch", "rmse")
 PAPER_ORDER = ("ilqg", "gps", "we_gps", "ppo", "we_ppo", "wnepo", "gps_ppo")
 LABELS = {"ilqg": "iLQG", "gps": "GPS", "we_gps": "WE-GPS", "ppo": "PPO", "we_ppo": "WE-PPO", "wnepo": "WNEPO",
           "gps_ppo": "GPS-PPO"}
+#: How a method's label names a non-default expert (``results.json``'s ``expert``).
+EXPERT_LABELS = {"mpc": "MPC expert"}
 #: Table 3 of the paper: (distance m, average steps for task completion, convergence episodes); None where
 #: the paper writes "Failure" / "Not converged".
 PAPER_TABLE3 = {"ilqg": (4.56, 77.9, 1100), "gps": (4.49, 78.0, 1400), "we_gps": (4.51, 78.2, 1300),
@@ -304,7 +306,7 @@ def _read_run_config(run: Run) -> None:
 
     try:
         config = yaml.safe_load(config_path.read_text()) or {}
-        run.algo = (config.get("algo") or {}).get("name")
+        run.algo = method_id((config.get("algo") or {}).get("name"), (config.get("expert") or {}).get("name"))
         run.env = (config.get("env") or {}).get("name")
         run.seed = config.get("seed")
     except (yaml.YAMLError, AttributeError) as err:
@@ -342,7 +344,7 @@ def load_run(path: Path, root: Path, *, threshold: float = CONTACT_THRESHOLD_N, 
         return run.fail("corrupt_results", f"{name}/results.json: eval_distance_m_mean and eval_fall_rate must "
                                            f"be numbers")
     run.results = results
-    run.algo, run.env = str(results["algo"]), str(results["env"])
+    run.algo, run.env = method_id(str(results["algo"]), results.get("expert")), str(results["env"])
     run.seed = results.get("seed", run.seed)
 
     curve_path = path / "curve.csv"
@@ -399,14 +401,29 @@ def _optional_table(run: Run, filename: str, required: Sequence[str]) -> list[di
 # ------------------------------------------------------------------------------------------------- statistics
 
 
+def method_id(algo: str | None, expert: str | None) -> str | None:
+    """The method a run belongs to in the report: its ``algo``, or ``ALGO+EXPERT`` when it ran with another
+    expert than the default (``"gps+mpc"`` for ``algo=gps expert=mpc``), so that one report can hold both."""
+    if algo is None or expert in (None, "lqr"):
+        return algo
+    return f"{algo}+{expert}"
+
+
 def method_order(algos: Iterable[str]) -> list[str]:
-    """The paper's Table 3 order, then any other algo alphabetically."""
+    """The paper's Table 3 order, each method's other-expert variants right after it, then any other method
+    alphabetically."""
     algos = set(algos)
-    return [a for a in PAPER_ORDER if a in algos] + sorted(algos - set(PAPER_ORDER))
+    ordered = []
+    for a in PAPER_ORDER:
+        ordered += [a] if a in algos else []
+        ordered += sorted(m for m in algos if m.startswith(f"{a}+"))
+    return ordered + sorted(algos - set(ordered))
 
 
 def label(algo: str) -> str:
-    return LABELS.get(algo, algo)
+    base, _, expert = algo.partition("+")
+    name = LABELS.get(base, base)
+    return f"{name} ({EXPERT_LABELS.get(expert, expert)})" if expert else name
 
 
 @dataclass(frozen=True)

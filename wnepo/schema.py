@@ -142,7 +142,21 @@ def check_config(cfg: DictConfig) -> None:
         schema = derived_schema(group, option)
         if schema is not None:
             where = f"{group}={option}" if option else f"{group}"
-            _check(schema, container[group], f"{group}.", where)
+            values = container[group]
+            if group == "algo":
+                values = {k: v for k, v in values.items() if k not in ignored_network_keys(option, values)}
+            _check(schema, values, f"{group}.", where)
+
+
+def ignored_network_keys(option: str | None, values: dict) -> set[str]:
+    """Keys of ``values`` that the network methods have (``algo=ppo``'s) and method ``option`` has not, when it
+    has no network (``algo=ilqg``): accepted and unused, so that one experiment sets the network settings of a
+    whole sweep (``+experiment=paper``'s learning rates). A typo of one of them is still refused."""
+    own = derived_schema("algo", option)
+    if own is None or "actor" in {f.name for f in dataclasses.fields(own)}:
+        return set()
+    network = {f.name for f in dataclasses.fields(derived_schema("algo", "ppo"))}
+    return {k for k in values if k in network and k not in {f.name for f in dataclasses.fields(own)}}
 
 
 def _check(schema: type, values: dict, prefix: str, where: str) -> None:
@@ -296,4 +310,4 @@ def _type_of(default: Any) -> Any:
     return Any
 
 
-__all__ = ["NULLABLE", "RunConfig", "check_config", "derived_schema"]
+__all__ = ["NULLABLE", "RunConfig", "check_config", "derived_schema", "ignored_network_keys"]

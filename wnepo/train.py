@@ -58,6 +58,10 @@ class ConfigError(ValueError):
     """A bad config value, reported as one line before anything is simulated."""
 
 
+#: The methods that read the ``expert`` group (the others have no expert and refuse ``expert=mpc``).
+EXPERT_METHODS = ("ilqg", "gps", "we_gps", "gps_ppo", "wnepo")
+
+
 def validate_config(cfg: DictConfig) -> None:
     """Checks that must pass before any env is built; each failure names the key and what is allowed."""
     from wnepo.algos import algo_names
@@ -88,9 +92,9 @@ def validate_config(cfg: DictConfig) -> None:
 
     validate_collector_config(cfg.collector)  # backend, num_workers, fast, ray
     expert = (cfg.get("expert") or {}).get("name", "lqr")
-    if expert != "lqr" and cfg.algo.name != "ilqg":
-        raise ConfigError(f"expert={expert} is used by algo=ilqg only, not algo={cfg.algo.name}: the guided methods "
-                          f"cannot imitate MPC episodes yet (their controllers are the lqr expert's)")
+    if expert != "lqr" and cfg.algo.name not in EXPERT_METHODS:
+        raise ConfigError(f"expert={expert} is used by algo={','.join(EXPERT_METHODS)} only, not "
+                          f"algo={cfg.algo.name}: it has no expert")
     if cfg.faults.max_consecutive < 1:
         raise ConfigError(f"faults.max_consecutive={cfg.faults.max_consecutive!r} must be an integer >= 1")
     if cfg.checkpoint.every < 0:
@@ -287,7 +291,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
 
     start = time.perf_counter()
     env_options = OmegaConf.to_container(cfg.env.options, resolve=True) or {}
-    trials = evaluate_policy(algo.evaluation_policy, cfg.env.name, trials=int(cfg.eval.trials),
+    trials = evaluate_policy(algo.evaluation_policy, cfg.env.name,
+                             trials=algo.evaluation_trials(int(cfg.eval.trials)),
                              seed=int(cfg.seed) + int(cfg.eval.seed_offset), env_options=env_options,
                              progress=bool(cfg.progress))
     timing["eval_s"] = time.perf_counter() - start

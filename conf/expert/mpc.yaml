@@ -5,8 +5,16 @@
 # episode per condition and iteration (algo.num_conditions, algo.iterations; training episodes, recorded with
 # source=controller) and evaluates the MPC expert itself under freshly drawn contact.
 # Measurements and the compute per episode: benchmarks/RESULTS.md, "MPC expert (`expert=mpc`)".
-# Only wnepo-train algo=ilqg reads this group for now (gps/wnepo keep the LQR expert).
+# The guided methods (gps, we_gps, gps_ppo, wnepo) with expert=mpc imitate its recorded laws by Eq. 25 with
+# lambda = 0 (wnepo/gps/expert_imitation.py); ppo and we_ppo use no expert and refuse it.
 name: mpc
+run_suffix: _mpc         # run folders are ALGO_mpc_ENV_sSEED, apart from the lqr expert's ALGO_ENV_sSEED
+episodes_per_condition: null  # expert episodes per condition in a run (null: no limit): ilqg and gps then end
+                              # training, wnepo and gps_ppo switch to PPO ("expert budget")
+eval_trials: null        # algo=ilqg's evaluation trials (each one an MPC episode); null: eval.trials
+cache_dir: null          # a folder of computed expert episodes shared by runs (wnepo/algos/mpc_source.py): an
+                         # episode depends on the env's state before it, this group and the code, never on the
+                         # policy, so runs of one seed reuse each other's; null: no cache
 horizon: 60              # H control steps (1.5 s) planned at each replan; the feasibility study's walking run: 60
 iterations: 3            # iLQR iterations per replan (study: 2 fell, 4 walked; 3 measured here)
 replan_every: 2          # control steps executed between replans (1..horizon)

@@ -275,3 +275,51 @@ def test_algo_ilqg_expert_mpc_rejects_bad_settings():
 
     with pytest.raises(ConfigError, match="expert: replan_every=4 must be <= horizon=3"):
         validate_config(_compose("expert.replan_every=4"))
+
+
+def test_cached_expert_episodes_continue_the_run_exactly_as_computed_ones(tmp_path):
+    """Oracle: the same run without a cache. A run that reads every episode from the cache writes the same
+    training curve, controllers and results as one that computed them (the cache restores the env's state
+    after each episode), and reports where its episodes came from."""
+    import csv
+    import json
+
+    from wnepo.train import run_training
+
+    def run(name, *extra):
+        run_dir = tmp_path / name
+        results = run_training(_compose("expert.episodes_per_condition=2", "algo.iterations=null", *extra), run_dir)
+        with open(run_dir / "curve.csv", newline="") as f:
+            curve = list(csv.DictReader(f))
+        return results, curve, torch.load(run_dir / "checkpoints" / "final.pt", weights_only=True)
+
+    cache = f"expert.cache_dir={tmp_path / 'cache'}"
+    plain, filled, cached = run("plain"), run("filled", cache), run("cached", cache)
+    assert len(list((tmp_path / "cache").glob("*.pt"))) == 2
+    assert filled[0]["expert_episodes_computed"] == 2 and filled[0]["expert_episodes_cached"] == 0
+    assert cached[0]["expert_episodes_computed"] == 0 and cached[0]["expert_episodes_cached"] == 2
+    assert plain[0]["episodes"] == 2  # episodes_per_condition ended the run, not algo.iterations
+    drop = ("expert_episodes_computed", "expert_episodes_cached")
+    for other in (filled, cached):
+        assert {k: v for k, v in other[0].items() if k not in drop} == \
+            {k: v for k, v in plain[0].items() if k not in drop}
+        assert [(r["return"], r["distance_m"], r["steps"]) for r in other[1]] == \
+            [(r["return"], r["distance_m"], r["steps"]) for r in plain[1]]
+        for name in ("K", "k", "cov"):
+            key = f"condition0.controller.{name}"
+            assert torch.equal(other[2]["state"][key], plain[2]["state"][key]), name
+    assert json.loads(json.dumps(cached[0]))["expert"] == "mpc"
+
+
+def test_a_damaged_cache_entry_is_recomputed(tmp_path):
+    from wnepo.train import run_training
+
+    cache = tmp_path / "cache"
+    overrides = ("algo.iterations=1", f"expert.cache_dir={cache}")
+    run_training(_compose(*overrides), tmp_path / "a")
+    (entry,) = cache.glob("*.pt")
+    entry.write_bytes(b"not a checkpoint")
+    results = run_training(_compose(*overrides), tmp_path / "b")
+    assert results["expert_episodes_computed"] == 1 and results["expert_episodes_cached"] == 0
+    results = run_training(_compose(*overrides), tmp_path / "c")
+    assert results["expert_episodes_cached"] == 1

@@ -63,7 +63,10 @@ BAD = [
     (["debug.sigkill_at_episode=0"], ["debug.sigkill_at_episode=0", ">= 1"]),
     (["+algo._target_=os.system"], ["algo._target_='os.system'", "wnepo or torchrl"]),
     (["deterministic=true", "collector.num_workers=2"], ["collector.num_workers=2", "deterministic=true"]),
-    (["algo=wnepo", "expert=mpc"], ["expert=mpc", "algo=ilqg only", "algo=wnepo"]),
+    (["algo=ilqg", "+algo.lr_actr=1"], ["algo.lr_actr=1", "not a key of algo=ilqg"]),
+    (["algo=ppo", "expert=mpc"], ["expert=mpc", "only", "algo=ppo", "no expert"]),
+    (["algo=gps", "expert=mpc", "expert.episodes_per_condition=0"], ["expert.episodes_per_condition=0", ">= 1"]),
+    (["algo=ilqg", "expert=mpc", "expert.eval_trials=-2"], ["expert.eval_trials=-2", ">= 1"]),
     (["collector.backend=slurm"], ["collector.backend='slurm'", "local", "process", "ray"]),
 ]
 

@@ -121,6 +121,22 @@ def test_the_mpc_expert_killed_then_resumed_ends_as_an_uninterrupted_run(tmp_pat
     assert_same_run(run_dir, reference)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["gps", "wnepo"])
+def test_a_guided_method_with_the_mpc_expert_killed_then_resumed_ends_as_an_uninterrupted_run(tmp_path, algo):
+    # gps: killed among its expert iterations; wnepo: killed in the practice phase, D holding both sources
+    extra = (*MPC_ARGS, "expert.episodes_per_condition=50" if algo == "gps" else "expert.episodes_per_condition=4")
+    reference = tmp_path / "reference"
+    done = train(reference, algo, *extra)
+    assert done.returncode == 0, done.stderr[-3000:]
+    run_dir = tmp_path / "run"
+    killed = train(run_dir, algo, *extra, f"debug.sigkill_at_episode={KILL_AT - 1}")
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-3000:]
+    resumed = train(run_dir, algo, *extra, "resume=true")
+    assert resumed.returncode == 0 and "resumed from checkpoints/ckpt_" in resumed.stderr, resumed.stderr[-3000:]
+    assert_same_run(run_dir, reference)
+
+
 def test_a_fresh_run_in_the_directory_of_another_removes_its_checkpoints(tmp_path):
     run_dir = tmp_path / "run"
     (run_dir / "checkpoints").mkdir(parents=True)

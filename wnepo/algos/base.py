@@ -110,6 +110,10 @@ class Algorithm(ABC):
         return the controller of one initial condition and ``{"condition": i}``.
         """
 
+    def evaluation_trials(self, default: int) -> int:
+        """How many evaluation trials this method runs; ``default`` is ``eval.trials``."""
+        return default
+
     def state_dict(self) -> dict:
         """What a checkpoint of the trained method holds (tensors and plain data only)."""
         return {}

@@ -32,6 +32,7 @@ from typing import Any
 
 import torch
 from omegaconf import DictConfig
+from tensordict import TensorDictBase
 
 from wnepo.algos.base import Algorithm, RunContext
 from wnepo.algos.ilqg import (
@@ -46,6 +47,8 @@ from wnepo.algos.ilqg import (
     plot_fig4,
     validate_ilqg_config,
 )
+from wnepo.algos.mpc_expert import expert_name, validate_expert_config
+from wnepo.algos.mpc_source import MPCEpisodeSource
 from wnepo.algos.ppo import PPOAlgorithm, build_actor, validate_ppo_config
 from wnepo.algos.ppo_weighted import buffer_capacity_transitions
 from wnepo.buffers import (
@@ -59,7 +62,15 @@ from wnepo.buffers import (
 )
 from wnepo.checkpoint.plain import dataclasses_from_json, dataclasses_to_json
 from wnepo.gps.badmm import NU_SCHEDULES, TARGET_FORMS
-from wnepo.gps.trainer import BADMMTrainer, GPSIterationLog, NonFinitePolicyError, buffer_contents, settings_from_config
+from wnepo.gps.expert_imitation import ExpertImitationTrainer, with_expert_keys
+from wnepo.gps.trainer import (
+    BUFFER_KEYS,
+    BADMMTrainer,
+    GPSIterationLog,
+    NonFinitePolicyError,
+    buffer_contents,
+    settings_from_config,
+)
 from wnepo.report import IMITATION_FIELDS
 
 log = logging.getLogger(__name__)
@@ -75,8 +86,11 @@ GPS_FIELDS = ("phase", "policy_fall_rate", "policy_kl", "policy_std", "nu_mean",
 
 
 def validate_badmm_config(cfg: DictConfig) -> None:
-    """The checks of the BADMM keys (``algo.badmm``), the iLQG keys and the actor's; one line per failure."""
+    """The checks of the BADMM keys (``algo.badmm``), the iLQG keys and the actor's, and the expert's
+    (``expert=mpc``); one line per failure."""
     validate_ilqg_config(cfg)
+    if expert_name(cfg) == "mpc":
+        validate_expert_config(cfg)
     b = cfg.algo.get("badmm")
 
     def require(ok, message):
@@ -215,27 +229,51 @@ class Guidance:
                  algorithm=None):
         self.cfg, self.run = cfg, run
         self.algorithm = algorithm
-        self.setup = ControllerSetup.from_config(cfg, run)
+        self.expert = expert_name(cfg)
         a = cfg.algo
+        use_norm = bool(a.obs_norm.enabled) if a.get("obs_norm") is not None else False
+        if self.expert == "mpc":
+            self.setup = None
+            source = MPCEpisodeSource(cfg, run)
+            self.num_conditions, env_extra, self.horizon = source.num_conditions, source.env_extra, source.horizon
+        else:
+            self.setup = ControllerSetup.from_config(cfg, run)
+            self.num_conditions, env_extra = self.setup.num_conditions, self.setup.env_extra
+            self.horizon = self.setup.horizon
         policy_envs = None
         if a.badmm.evaluate_policy:
-            policy_envs = [run.make_env(seed_offset=2001 + i, condition=i, **self.setup.env_extra)
-                           for i in range(self.setup.num_conditions)]
+            policy_envs = [run.make_env(seed_offset=2001 + i, condition=i, **env_extra)
+                           for i in range(self.num_conditions)]
         self.owns_buffer = buffer is None
-        self.buffer = buffer if buffer is not None else _policy_buffer(cfg, self.setup.horizon, weighted)
-        use_norm = bool(a.obs_norm.enabled) if a.get("obs_norm") is not None else False
-        self.trainer = BADMMTrainer(settings_from_config(a), self.setup.trainer, self.setup.envs, actor, self.buffer,
-                                    policy_envs=policy_envs, deterministic_envs=self.setup.deterministic_envs,
-                                    normalizer=normalizer if use_norm else None, seed=int(cfg.seed),
-                                    max_consecutive_faults=run.max_consecutive_faults)
+        self.buffer = buffer if buffer is not None else _policy_buffer(cfg, self.horizon, weighted)
+        common = {"policy_envs": policy_envs, "normalizer": normalizer if use_norm else None, "seed": int(cfg.seed),
+                  "max_consecutive_faults": run.max_consecutive_faults}
+        if self.expert == "mpc":
+            self.trainer = ExpertImitationTrainer(settings_from_config(a), source, actor, self.buffer, **common)
+        else:
+            self.trainer = BADMMTrainer(settings_from_config(a), self.setup.trainer, self.setup.envs, actor,
+                                        self.buffer, deterministic_envs=self.setup.deterministic_envs, **common)
         self.history: list[GPSIterationLog] = []
         self._writer: IterationWriter | None = None
         self._imitation_file = None
         self.switch: dict[str, Any] = {}
 
+    def expert_budget_left(self) -> bool:
+        """False once the MPC expert has run ``expert.episodes_per_condition`` episodes per condition (always
+        True for the LQR expert)."""
+        return self.expert != "mpc" or self.trainer.budget_left()
+
+    def policy_steps(self, steps: TensorDictBase) -> TensorDictBase:
+        """The keys of ``steps`` (``[N]``, the policy's) that go into the shared buffer D."""
+        steps = steps.select(*BUFFER_KEYS, strict=False)
+        if self.expert == "mpc":
+            steps = with_expert_keys(steps, int(steps.get("action").shape[-1]))
+        return steps
+
     @property
     def episodes_per_iteration(self) -> int:
-        return self.setup.num_conditions * int(self.cfg.algo.samples_per_condition)
+        per_condition = 1 if self.expert == "mpc" else int(self.cfg.algo.samples_per_condition)
+        return self.num_conditions * per_condition
 
     def imitation_budget_left(self) -> bool:
         """Whether one more imitation iteration fits in ``algo.max_imitation_fraction`` of the budget (episodes
@@ -244,7 +282,7 @@ class Guidance:
             return True
         recorder = self.run.recorder
         return fits_imitation_budget(recorder.episodes, recorder.env_steps, self.episodes_per_iteration,
-                                     self.episodes_per_iteration * self.setup.horizon, recorder.max_episodes,
+                                     self.episodes_per_iteration * self.horizon, recorder.max_episodes,
                                      recorder.max_env_steps, self.cfg.algo.get("max_imitation_fraction"))
 
     def imitate_until(self, converged: Callable[[GPSIterationLog], bool]) -> str | None:
@@ -252,13 +290,16 @@ class Guidance:
         imitation budget (:meth:`imitation_budget_left`) or the whole budget ends them.
 
         Returns:
-            Why the imitation phase ended: ``"converged"``, ``"imitation budget"``, or None when the whole
-            budget ran out first (no switch to practice).
+            Why the imitation phase ended: ``"converged"``, ``"imitation budget"``, ``"expert budget"`` (the MPC
+            expert's ``expert.episodes_per_condition`` spent), or None when the whole budget ran out first (no
+            switch to practice).
         """
         recorder = self.run.recorder
         while not recorder.exhausted:
             if not self.imitation_budget_left():
                 return "imitation budget"
+            if not self.expert_budget_left():
+                return "expert budget"
             entry = self.iterate("imitation")
             if entry is None:
                 return None
@@ -322,11 +363,14 @@ class Guidance:
             self._writer = None
         if self.history:
             run_dir = Path(self.run.run_dir)
-            title = f"{self.cfg.algo.name} ({self.cfg.control.dynamics} dynamics), seed {self.cfg.seed}"
+            expert = "MPC expert" if self.expert == "mpc" else f"{self.cfg.control.dynamics} dynamics"
+            title = f"{self.cfg.algo.name} ({expert}), seed {self.cfg.seed}"
             plot_fig4([e.controllers for e in self.history], run_dir / "fig4.png", title=title,
                       policy=[(e.policy_return, e.policy_distance_m) for e in self.history])
             plot_imitation(self.history, run_dir / "fig5.png", title=title)
         self.run.summary.update({"gps_iterations": len(self.history), **self.switch})
+        if self.expert == "mpc":
+            self.run.summary.update(self.trainer.source.summary())
 
     def _write(self, entry: GPSIterationLog, phase: str) -> None:
         if self._writer is None:
@@ -354,16 +398,19 @@ class Guidance:
     def state_dict(self) -> dict:
         """The BADMM trainer's state, the controller envs' runtime state, the iteration logs and the switch;
         the policy's buffer when it is the method's own (WNEPO's D is saved by WE-PPO)."""
-        state = {"badmm": self.trainer.state_dict(), "guidance.runtime": self.setup.runtime_state_dict(),
-                 "guidance.history": dataclasses_to_json(self.history), "guidance.switch": json.dumps(self.switch)}
+        state = {"badmm": self.trainer.state_dict(), "guidance.history": dataclasses_to_json(self.history),
+                 "guidance.switch": json.dumps(self.switch)}
+        if self.setup is not None:  # the MPC expert's envs are in its trainer's state
+            state["guidance.runtime"] = self.setup.runtime_state_dict()
         if self.owns_buffer:
             state["guidance.buffer"] = self.buffer.state_dict()
         return state
 
     def load_state_dict(self, state: dict) -> None:
         self.trainer.load_state_dict(state["badmm"])
-        if "guidance.runtime" in state:
-            self.setup.load_runtime_state_dict(state["guidance.runtime"])
+        if "guidance.history" in state:  # a checkpoint of a run, not only of a trained policy
+            if self.setup is not None:
+                self.setup.load_runtime_state_dict(state["guidance.runtime"])
             self.history = dataclasses_from_json(GPSIterationLog, state["guidance.history"])
             self.switch = json.loads(state["guidance.switch"])
         if "guidance.buffer" in state:
@@ -411,18 +458,19 @@ class GPSAlgorithm(Algorithm):
         self.guidance = Guidance(cfg, run, self.actor, self.normalizer, weighted=self.weighted, algorithm=self)
 
     def train(self) -> None:
-        recorder = self.run.recorder
         max_iterations = self.cfg.algo.get("iterations")
         try:
-            while not recorder.exhausted and (max_iterations is None or
-                                              self.guidance.trainer.iteration < max_iterations):
+            while self._continues(max_iterations):
                 if self.guidance.iterate("imitation") is None:
                     break
-                if not recorder.exhausted and (max_iterations is None
-                                               or self.guidance.trainer.iteration < max_iterations):
+                if self._continues(max_iterations):
                     self.run.boundary(self)
         finally:
             self.guidance.close()
+
+    def _continues(self, max_iterations) -> bool:
+        return (not self.run.recorder.exhausted and self.guidance.expert_budget_left()
+                and (max_iterations is None or self.guidance.trainer.iteration < max_iterations))
 
     def evaluation_policy(self, trial: int) -> tuple[Any, dict]:
         return self.actor, {}

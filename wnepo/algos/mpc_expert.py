@@ -30,10 +30,10 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from wnepo.algos.base import Algorithm, RunContext
+from wnepo.algos.mpc_source import MPCEpisodeSource, controller_from_episode
 from wnepo.control import LinearGaussianController
 from wnepo.control.biped_cost import BipedShaping
 from wnepo.control.mpc import BipedMPCCost, MPCExpert, MPCPolicy, MPCSettings
-from wnepo.envs.runtime_state import capture_env_state, restore_env_state
 
 log = logging.getLogger(__name__)
 
@@ -94,6 +94,29 @@ def biped_expert(env_name: str, settings: MPCSettings, shaping: BipedShaping, *,
     return expert
 
 
+def validate_expert_config(cfg: DictConfig) -> None:
+    """The checks of ``expert=mpc`` shared by every method that uses it; one line per failure."""
+    from wnepo.envs.factory import BIPED_ENVS
+    from wnepo.train import ConfigError
+
+    if cfg.env.name not in BIPED_ENVS:
+        raise ConfigError(f"env.name={cfg.env.name!r}: expert=mpc needs a biped env ({', '.join(BIPED_ENVS)})")
+    n = cfg.algo.get("num_conditions")
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ConfigError(f"algo.num_conditions={n!r} must be an integer >= 1")
+    for key in ("episodes_per_condition", "eval_trials"):
+        v = cfg.expert.get(key)
+        if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
+            raise ConfigError(f"expert.{key}={v!r} must be an integer >= 1 or null")
+    folder = cfg.expert.get("cache_dir")
+    if folder is not None and (not isinstance(folder, str) or not folder):
+        raise ConfigError(f"expert.cache_dir={folder!r} must be a folder path or null")
+    try:
+        settings_from_config(cfg.expert)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"expert: {err}") from err
+
+
 @dataclass
 class EpisodeReport:
     """One MPC episode's figures."""
@@ -148,34 +171,19 @@ class MPCExpertAlgorithm(Algorithm):
 
     @classmethod
     def validate_config(cls, cfg: DictConfig) -> None:
-        from wnepo.envs.factory import BIPED_ENVS
         from wnepo.train import ConfigError
 
-        if cfg.env.name not in BIPED_ENVS:
-            raise ConfigError(f"env.name={cfg.env.name!r}: expert=mpc needs a biped env ({', '.join(BIPED_ENVS)})")
-        n = cfg.algo.get("num_conditions")
-        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
-            raise ConfigError(f"algo.num_conditions={n!r} must be an integer >= 1")
+        validate_expert_config(cfg)
         its = cfg.algo.get("iterations")
         if its is not None and (not isinstance(its, int) or isinstance(its, bool) or its < 1):
             raise ConfigError(f"algo.iterations={its!r} must be an integer > 0 or null")
-        try:
-            settings_from_config(cfg.expert)
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"expert: {err}") from err
 
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
-        self.settings, self.shaping, init = settings_from_config(cfg.expert)
-        self.num_conditions = int(cfg.algo.num_conditions)
-        self.env_extra = {"num_conditions": self.num_conditions} if self.num_conditions > 4 else {}
-        self.envs = [run.make_env(seed_offset=1 + i, condition=i, **self.env_extra)
-                     for i in range(self.num_conditions)]
-        dm_env = self.envs[0].base_env._env
-        self.horizon = int(round(dm_env._step_limit))
-        self.expert = biped_expert(cfg.env.name, self.settings, self.shaping, env_options=run.env_options,
-                                   kp=float(init["kp"]), kd=float(init["kd"]), seed=int(cfg.seed))
-        self._init = (float(init["kp"]), float(init["kd"]))
+        self.source = MPCEpisodeSource(cfg, run)
+        self.settings, self.shaping, self._init = self.source.settings, self.source.shaping, self.source.init
+        self.num_conditions, self.env_extra = self.source.num_conditions, self.source.env_extra
+        self.envs, self.horizon, self.expert = self.source.envs, self.source.horizon, self.source.expert
         self._eval_expert: MPCExpert | None = None
         self.controllers: list[LinearGaussianController | None] = [None] * self.num_conditions
         self.iteration = 0
@@ -191,14 +199,14 @@ class MPCExpertAlgorithm(Algorithm):
         fields = (*ITERATIONS_FIELDS, *MPC_FIELDS)
         with IterationWriter(run_dir, MPC_FIELDS, logger=self.run.logger, prefix="mpc",
                              append=self.run.resuming) as writer:
-            while not recorder.exhausted and (max_iterations is None or self.iteration < max_iterations):
+            while self._continues(max_iterations):
                 reports = []
-                for i, env in enumerate(self.envs):
+                for i in range(self.num_conditions):
                     if recorder.exhausted:
                         break
-                    episode, report = run_episode(env, self.expert, self.horizon)
+                    episode, report, _ = self.source.next_episode(i)
                     recorder.record_episode(episode, source="controller")
-                    self.controllers[i] = self.expert.controller(self.horizon + 1)
+                    self.controllers[i] = controller_from_episode(episode, self.horizon + 1)
                     reports.append(report)
                     log.info("mpc iteration %d, condition %d: %s", self.iteration, i, report.as_dict())
                 if not reports:
@@ -218,9 +226,18 @@ class MPCExpertAlgorithm(Algorithm):
                            substeps_per_step=_mean(r.substeps / max(r.steps, 1) for r in reports))
                 writer.write(IterationLog(self.iteration, []), row)
                 self.iteration += 1
-                if not recorder.exhausted and (max_iterations is None or self.iteration < max_iterations):
+                if self._continues(max_iterations):
                     self.run.boundary(self)
-        self.run.summary.update({"expert": "mpc", "mpc_iterations": self.iteration})
+        self.run.summary.update({**self.source.summary(), "mpc_iterations": self.iteration})
+
+    def _continues(self, max_iterations) -> bool:
+        return (not self.run.recorder.exhausted and self.source.budget_left()
+                and (max_iterations is None or self.iteration < max_iterations))
+
+    def evaluation_trials(self, default: int) -> int:
+        """``expert.eval_trials`` (null: ``eval.trials``): each trial is an MPC episode, minutes of compute."""
+        trials = self.cfg.expert.get("eval_trials")
+        return default if trials is None else int(trials)
 
     def evaluation_policy(self, trial: int) -> tuple[Any, dict]:
         """The MPC expert from condition i's initial state; the evaluation env's physics is not visible to a
@@ -243,8 +260,7 @@ class MPCExpertAlgorithm(Algorithm):
                 for name in ("K", "k", "cov"):
                     out[f"condition{i}.controller.{name}"] = getattr(c, name)
         out["history"] = json.dumps([[r.as_dict() for r in reports] for reports in self.history])
-        out["expert_rng"] = json.dumps(self.expert.rng.bit_generator.state)
-        out["envs"] = [capture_env_state(env) for env in self.envs]
+        out["source"] = self.source.state_dict()
         return out
 
     def load_state_dict(self, state: dict) -> None:
@@ -255,9 +271,7 @@ class MPCExpertAlgorithm(Algorithm):
                 self.controllers[i] = LinearGaussianController(state[p + "K"], state[p + "k"], state[p + "cov"])
         if "history" in state:  # a checkpoint of a run, not only of the walks
             self.history = [[EpisodeReport(**r) for r in reports] for reports in json.loads(state["history"])]
-            self.expert.rng.bit_generator.state = json.loads(state["expert_rng"])
-            for env, env_state in zip(self.envs, state["envs"], strict=True):
-                restore_env_state(env, env_state)
+            self.source.load_state_dict(state["source"])
 
 
 def _mean(values) -> float:

@@ -19,6 +19,12 @@ updated by ``ClipPPOLoss``. Every ``algo.practice.controller_every`` PPO updates
 iteration without a policy step (M rollouts per condition into D, the dynamics fit, a controller step with the
 policy term, and λ's dual update of line 17), so D keeps receiving near-optimal trajectories (§4.2.2).
 
+**With** ``expert=mpc`` the controllers are the MPC expert (:mod:`wnepo.gps.expert_imitation`): an imitation
+iteration is one expert episode per condition and Eq. 25 at λ = 0; the switch comes when
+``expert.episodes_per_condition`` is spent (``"expert budget"``) or at the imitation-budget cap, because the
+cost gap of line 10 is not defined for a planner that takes no controller step; in the practice phase the
+expert adds one episode per condition every ``controller_every`` updates while its budget lasts.
+
 **Controller steps in D under PPO.** Their stored ``action_log_prob`` is the controller's log p(u|x), the
 density they were drawn from, so the ratio π_θ/μ is a true importance ratio. By default
 (``algo.importance_weights=truncated``) it is capped at ``algo.max_importance_ratio`` (ρ̄ = 1) and clipping acts
@@ -44,7 +50,6 @@ from wnepo.algos.gps import NO_SWITCH, Guidance, PhaseSwitch, validate_badmm_con
 from wnepo.algos.ilqg import _config_error, _is_int, _is_number
 from wnepo.algos.ppo_weighted import WEPPOAlgorithm, validate_we_ppo_config
 from wnepo.buffers import MASK_KEY, SOURCE_POLICY, TRAJ_SOURCE_KEY
-from wnepo.gps.trainer import BUFFER_KEYS
 
 
 def validate_wnepo_config(cfg: DictConfig) -> None:
@@ -138,12 +143,12 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
     def _observe(self, batch: TensorDictBase) -> None:
         flat = batch.reshape(-1)
         flat.set(TRAJ_SOURCE_KEY, torch.full(flat.shape, SOURCE_POLICY, dtype=torch.int64))
-        self.buffer.extend(flat.select(*BUFFER_KEYS, strict=False))
+        self.buffer.extend(self.guidance.policy_steps(flat))
 
     def _after_iteration(self) -> None:
         self.practice_updates += 1
         every = int(self.cfg.algo.practice.controller_every)
-        if every and self.practice_updates % every == 0:
+        if every and self.practice_updates % every == 0 and self.guidance.expert_budget_left():
             self.guidance.iterate("practice", imitate=False)
 
     def evaluation_policy(self, trial: int) -> tuple[Any, dict]:

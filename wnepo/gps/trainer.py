@@ -179,6 +179,60 @@ def buffer_contents(buffer) -> TensorDictBase | None:
     return storage[: len(storage)]
 
 
+def controller_steps(buffer) -> TensorDictBase | None:
+    """The buffered steps that the controllers (the expert) took, ``("traj", "source") = 0`` (all steps of a
+    buffer without sources); None when there are none."""
+    data = buffer_contents(buffer)
+    if data is None:
+        return None
+    if TRAJ_SOURCE_KEY in data.keys(True):
+        data = data[data.get(TRAJ_SOURCE_KEY) == SOURCE_CONTROLLER]
+    return data if data.shape[0] else None
+
+
+def policy_step_state(settings: BADMMSettings, actor, obs_dim: int, seed: int, max_consecutive_faults: int):
+    """What a trainer keeps for its policy steps, at the start: Σ^π ``(dU, dU)`` float64 (the actor's initial
+    σ², diagonal), the regression's Adam, its shuffling generator (seeded) and its fault counter."""
+    std = actor.std(torch.zeros(1, obs_dim)).detach()[0]
+    optimizer = torch.optim.Adam(actor.parameters(), lr=settings.policy_lr, weight_decay=settings.policy_weight_decay)
+    return (torch.diag(std.to(torch.float64) ** 2), optimizer, torch.Generator().manual_seed(int(seed)),
+            FaultCounter("non-finite imitation loss", max_consecutive_faults))
+
+
+def fit_policy(actor, optimizer, observations: torch.Tensor, target: torch.Tensor, precision: torch.Tensor,
+               settings: BADMMSettings, *, generator: torch.Generator,
+               faults: FaultCounter) -> tuple[list[float], torch.Tensor]:
+    """The policy step of Eq. 24-25 on ``N`` steps: the mean regressed on ``target (N, dU)`` weighted by
+    ``precision (N, dU, dU)``, then the state-independent σ of Eq. 24 (clamped to the actor's bounds) set in
+    the actor. Returns the RMSE after each epoch and Σ^π ``(dU, dU)`` float64 (diagonal)."""
+    rmses = train_policy_mean(actor, observations.to(torch.float32), target.to(torch.float32),
+                              precision.to(torch.float32), optimizer, epochs=settings.policy_epochs,
+                              batch_size=settings.policy_batch_size, generator=generator, faults=faults)
+    cov = policy_covariance(precision, ent_reg=settings.ent_reg)
+    net = actor.net
+    std = cov.diagonal().clamp_min(0.0).sqrt().clamp(math.exp(net.log_min_std), math.exp(net.log_max_std))
+    actor.set_state_independent_std(std.to(torch.float32))
+    return rmses, torch.diag(std.to(torch.float64) ** 2)
+
+
+def evaluate_policy_rollouts(envs: Sequence[Any], actor, horizon: int, entry: GPSIterationLog) -> None:
+    """One noise-free rollout of ``actor`` per env (condition) of at most ``horizon`` steps, into ``entry``'s
+    policy figures (not training episodes); a non-finite action raises :class:`NonFinitePolicyError`."""
+    for env in envs:
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            ep = env.rollout(horizon, actor, break_when_any_done=True)
+        action = ep.get("action")
+        if not bool(torch.isfinite(action).all()):
+            bad = (~torch.isfinite(action).all(-1)).nonzero()[0, 0]
+            raise NonFinitePolicyError(
+                f"iteration {entry.iteration}: the policy returned a non-finite action for the observation "
+                f"{[round(float(v), 6) for v in ep.get('observation')[bad]]}"
+            )
+        entry.policy_returns.append(float(ep.get(("next", "reward")).sum()))
+        entry.policy_distances.append(float(ep.get(("next", "torso_x"))[-1] - ep.get("torso_x")[0]))
+        entry.policy_fell.append(bool(ep.get(("next", "terminated"))[-1]))
+
+
 def _episode_observations(episodes: Sequence[TensorDictBase], points: int) -> torch.Tensor:
     """``(M, points, dO)`` float32: each episode's observations o_0 … o_L, zeros after (masked by the samples)."""
     dO = int(episodes[0].get("observation").shape[-1])
@@ -235,13 +289,9 @@ class BADMMTrainer:
         C, P, dU = len(controllers.conditions), first.T, first.dU
         self.lambda_k = torch.zeros(C, P, dU, dtype=torch.float64)
         self.nu = torch.full((C, P), float(settings.init_nu), dtype=torch.float64)
-        std = actor.std(torch.zeros(1, int(envs[0].observation_spec["observation"].shape[-1]))).detach()[0]
-        self.policy_cov = torch.diag(std.to(torch.float64) ** 2)
+        self.policy_cov, self.optimizer, self.generator, self.loss_faults = policy_step_state(
+            settings, actor, int(envs[0].observation_spec["observation"].shape[-1]), seed, max_consecutive_faults)
         self.imitated = False
-        self.optimizer = torch.optim.Adam(actor.parameters(), lr=settings.policy_lr,
-                                          weight_decay=settings.policy_weight_decay)
-        self.generator = torch.Generator().manual_seed(int(seed))
-        self.loss_faults = FaultCounter("non-finite imitation loss", max_consecutive_faults)
         s = settings
         self.priors = [
             PolicyPriorGMM(max_clusters=s.prior_max_clusters, min_samples_per_cluster=s.prior_min_samples_per_cluster,
@@ -378,21 +428,12 @@ class BADMMTrainer:
 
     def imitate(self) -> list[float]:
         """The policy step (Eq. 24-25) on the whole buffer; returns the RMSE after each epoch."""
-        data = buffer_contents(self.buffer)
+        data = controller_steps(self.buffer)
         if data is None:
             return []
-        data = data[data.get(TRAJ_SOURCE_KEY) == SOURCE_CONTROLLER] if TRAJ_SOURCE_KEY in data.keys(True) else data
         target, precision = self.targets(data)
-        observations = data.get("observation").to(torch.float32)
-        s = self.settings
-        rmses = train_policy_mean(self.actor, observations, target.to(torch.float32), precision.to(torch.float32),
-                                  self.optimizer, epochs=s.policy_epochs, batch_size=s.policy_batch_size,
-                                  generator=self.generator, faults=self.loss_faults)
-        cov = policy_covariance(precision, ent_reg=s.ent_reg)
-        net = self.actor.net
-        std = cov.diagonal().clamp_min(0.0).sqrt().clamp(math.exp(net.log_min_std), math.exp(net.log_max_std))
-        self.actor.set_state_independent_std(std.to(torch.float32))
-        self.policy_cov = torch.diag(std.to(torch.float64) ** 2)
+        rmses, self.policy_cov = fit_policy(self.actor, self.optimizer, data.get("observation"), target, precision,
+                                            self.settings, generator=self.generator, faults=self.loss_faults)
         self.imitated = True
         return rmses
 
@@ -425,19 +466,7 @@ class BADMMTrainer:
 
     def evaluate_policy(self, entry: GPSIterationLog) -> None:
         """One noise-free policy rollout per condition into ``entry`` (not a training episode)."""
-        for env in self.policy_envs:
-            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-                ep = env.rollout(self.controllers.horizon, self.actor, break_when_any_done=True)
-            action = ep.get("action")
-            if not bool(torch.isfinite(action).all()):
-                bad = (~torch.isfinite(action).all(-1)).nonzero()[0, 0]
-                raise NonFinitePolicyError(
-                    f"iteration {entry.iteration}: the policy returned a non-finite action for the observation "
-                    f"{[round(float(v), 6) for v in ep.get('observation')[bad]]}"
-                )
-            entry.policy_returns.append(float(ep.get(("next", "reward")).sum()))
-            entry.policy_distances.append(float(ep.get(("next", "torso_x"))[-1] - ep.get("torso_x")[0]))
-            entry.policy_fell.append(bool(ep.get(("next", "terminated"))[-1]))
+        evaluate_policy_rollouts(self.policy_envs, self.actor, self.controllers.horizon, entry)
 
     # ------------------------------------------------------------------------------------------ checkpoints
 
@@ -483,5 +512,6 @@ def settings_from_config(algo) -> BADMMSettings:
 
 
 __all__ = ["BADMMSettings", "BADMMTrainer", "BUFFER_KEYS", "GPSIterationLog", "NonFinitePolicyError",
-           "buffer_contents", "settings_from_config"]
+           "buffer_contents", "controller_steps", "evaluate_policy_rollouts", "fit_policy", "policy_step_state",
+           "settings_from_config"]
 

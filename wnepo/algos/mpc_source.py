@@ -1,0 +1,265 @@
+"""The MPC expert's training episodes for a run: one env per condition, the expert, a per-condition episode
+budget and an optional on-disk cache.
+
+:class:`MPCEpisodeSource` is what ``algo=ilqg expert=mpc`` (:mod:`wnepo.algos.mpc_expert`) and the guided
+methods with ``expert=mpc`` (:mod:`wnepo.gps.expert_imitation`) draw expert episodes from. Condition ``i``'s
+env is ``run.make_env(seed_offset=1 + i, condition=i)`` in every method, so episode ``j`` of condition ``i``
+is the same episode in all runs of one seed.
+
+**Why a cache.** An MPC episode costs minutes of compute (``benchmarks/RESULTS.md``), and it does not depend
+on anything a method learns: the planner sees the env's model and state, never the policy (the guided methods
+imitate the expert; they do not change it). So the episode is a deterministic function of the env's state
+before it (its random generator draws the initial pose and the contact), the expert's settings and noise
+generator, the config and the code. ``expert.cache_dir`` keeps each computed episode under a key that hashes
+exactly those (:func:`episode_key`), with the env's and the expert generator's state *after* it; a run that
+finds its key restores both, so it continues exactly as if it had computed the episode (tested). Delete the
+folder to recompute; a change to the planner's, its cost's or the env's code (:data:`CODE_FILES`) changes every key.
+
+``expert.episodes_per_condition`` (null: no limit) caps the expert episodes of a run per condition: the
+methods stop asking for them there (``algo=ilqg`` and ``gps`` end training, ``wnepo`` and ``gps_ppo``
+switch to their PPO phase with the reason ``"expert budget"``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict, TensorDictBase
+
+from wnepo.envs.runtime_state import capture_env_state, restore_env_state
+
+log = logging.getLogger(__name__)
+
+#: Keys of ``cfg.expert`` that say how much of the expert a run uses, not what an episode is.
+RUN_KEYS = ("cache_dir", "episodes_per_condition", "eval_trials", "run_suffix")
+#: The code an MPC episode depends on (relative to the ``wnepo`` package): its hash is part of every key.
+#: (The planner, its cost and the env; not the methods around them, so that editing a method keeps the cache.)
+CODE_FILES = ("control/mpc.py", "control/biped_cost.py", "envs/factory.py",
+              "envs/faults.py", "envs/registration.py", "envs/biped/domain.py", "envs/biped/model.py",
+              "envs/biped/physics.py", "envs/biped/reset.py", "envs/biped/task.py")
+
+
+def code_hash() -> str:
+    """SHA-256 over :data:`CODE_FILES` and the MuJoCo version."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256(mujoco.__version__.encode())
+    for name in CODE_FILES:
+        h.update(name.encode())
+        h.update((root / name).read_bytes())
+    return h.hexdigest()
+
+
+def _hash_value(h, value: Any) -> None:
+    if isinstance(value, torch.Tensor):
+        h.update(str((value.dtype, tuple(value.shape))).encode())
+        h.update(value.detach().cpu().contiguous().numpy().tobytes())
+    elif isinstance(value, dict):
+        for k in sorted(value, key=str):
+            h.update(str(k).encode())
+            _hash_value(h, value[k])
+    elif isinstance(value, list | tuple):
+        for v in value:
+            _hash_value(h, v)
+    else:
+        h.update(repr(value).encode())
+
+
+def episode_key(identity: dict, env_state: dict, expert_rng: dict, condition: int) -> str:
+    """The cache key of the next episode: SHA-256 of the run's identity (:meth:`MPCEpisodeSource.identity`),
+    the env's runtime state before the episode (:func:`~wnepo.envs.runtime_state.capture_env_state`), the
+    expert's generator state and the condition."""
+    h = hashlib.sha256()
+    _hash_value(h, {"identity": identity, "env": env_state, "expert_rng": json.dumps(expert_rng, sort_keys=True),
+                    "condition": int(condition)})
+    return h.hexdigest()
+
+
+class EpisodeCache:
+    """A folder of ``KEY.pt`` files, each one computed MPC episode; written atomically, read with
+    ``weights_only``. An unreadable file is a miss (and is recomputed and overwritten)."""
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+
+    def get(self, key: str) -> dict | None:
+        path = self.folder / f"{key}.pt"
+        if not path.exists():
+            return None
+        try:
+            return torch.load(path, weights_only=True)
+        except Exception as err:  # noqa: BLE001 - a damaged entry is recomputed
+            log.warning("MPC episode cache: %s is unreadable (%s); recomputing", path, err)
+            return None
+
+    def put(self, key: str, entry: dict) -> None:
+        path = self.folder / f"{key}.pt"
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        torch.save(entry, tmp)
+        os.replace(tmp, path)
+
+
+class MPCEpisodeSource:
+    """The MPC expert's episodes of a run (module docstring).
+
+    Args:
+        cfg: the run's config (``cfg.expert`` is the MPC group, ``cfg.algo.num_conditions`` the conditions).
+        run: the run context (its ``make_env``).
+
+    Attributes:
+        envs: one env per condition.
+        expert: the :class:`~wnepo.control.mpc.MPCExpert`.
+        horizon: control steps per episode.
+        counts: expert episodes run so far, per condition.
+        computed, cached: how many of them were computed here and how many came from the cache.
+    """
+
+    def __init__(self, cfg: DictConfig, run):
+        from wnepo.algos.mpc_expert import biped_expert, settings_from_config
+
+        self.cfg = cfg
+        self.settings, self.shaping, init = settings_from_config(cfg.expert)
+        self.init = (float(init["kp"]), float(init["kd"]))
+        self.num_conditions = int(cfg.algo.num_conditions)
+        self.env_extra = {"num_conditions": self.num_conditions} if self.num_conditions > 4 else {}
+        self.envs = [run.make_env(seed_offset=1 + i, condition=i, **self.env_extra)
+                     for i in range(self.num_conditions)]
+        self.horizon = int(round(self.envs[0].base_env._env._step_limit))
+        self.expert = biped_expert(cfg.env.name, self.settings, self.shaping, env_options=run.env_options,
+                                   kp=self.init[0], kd=self.init[1], seed=int(cfg.seed))
+        limit = cfg.expert.get("episodes_per_condition")
+        self.limit = None if limit is None else int(limit)
+        folder = cfg.expert.get("cache_dir")
+        self.cache = EpisodeCache(folder) if folder else None
+        self.counts = [0] * self.num_conditions
+        self.computed = 0
+        self.cached = 0
+        self._identity = None
+
+    def identity(self) -> dict:
+        """What, besides the env's and the expert's state, an episode depends on: the env group, the expert
+        group without :data:`RUN_KEYS`, the number of conditions and the code."""
+        if self._identity is None:
+            expert = {k: v for k, v in OmegaConf.to_container(self.cfg.expert, resolve=True).items()
+                      if k not in RUN_KEYS}
+            self._identity = {"env": OmegaConf.to_container(self.cfg.env, resolve=True), "expert": expert,
+                              "num_conditions": self.num_conditions, "code": code_hash()}
+        return self._identity
+
+    def budget_left(self, condition: int | None = None) -> bool:
+        """Whether condition ``condition`` (None: every condition) may run another expert episode."""
+        if self.limit is None:
+            return True
+        conditions = range(self.num_conditions) if condition is None else [condition]
+        return all(self.counts[c] < self.limit for c in conditions)
+
+    def next_episode(self, condition: int):
+        """Condition ``condition``'s next expert episode: ``(episode, report, from_cache)``.
+
+        ``episode`` has ``env.rollout``'s layout (``[L]``) plus ``expert_K (L, dU, dX)``, ``expert_k (L, dU)``,
+        ``expert_cov (L, dU, dU)``; ``report`` is its :class:`~wnepo.algos.mpc_expert.EpisodeReport` (the
+        compute time is the one measured when it was computed).
+        """
+        from wnepo.algos.mpc_expert import EpisodeReport, run_episode
+
+        if not self.budget_left(condition):
+            raise RuntimeError(f"condition {condition} has run its expert.episodes_per_condition={self.limit} "
+                               f"episodes")
+        env = self.envs[condition]
+        key = None
+        if self.cache is not None:
+            key = episode_key(self.identity(), capture_env_state(env), self.expert.rng.bit_generator.state,
+                              condition)
+            entry = self.cache.get(key)
+            if entry is not None:
+                restore_env_state(env, entry["env_after"])
+                self.expert.rng.bit_generator.state = json.loads(entry["expert_rng_after"])
+                self.counts[condition] += 1
+                self.cached += 1
+                episode = TensorDict.from_dict(entry["episode"], batch_size=[int(entry["steps"])])
+                return episode, EpisodeReport(**json.loads(entry["report"])), True
+        episode, report = run_episode(env, self.expert, self.horizon)
+        if key is not None:
+            self.cache.put(key, {"episode": episode.to_dict(), "steps": int(episode.shape[0]),
+                                 "report": json.dumps(report.as_dict()), "env_after": capture_env_state(env),
+                                 "expert_rng_after": json.dumps(self.expert.rng.bit_generator.state)})
+        self.counts[condition] += 1
+        self.computed += 1
+        return episode, report, False
+
+    def state_dict(self) -> dict:
+        """The per-condition counts (and how many were computed and cached), the expert's generator and every
+        env's runtime state."""
+        return {"counts": torch.tensor(self.counts), "expert_rng": json.dumps(self.expert.rng.bit_generator.state),
+                "origin": torch.tensor([self.computed, self.cached]),
+                "envs": [capture_env_state(env) for env in self.envs]}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.counts = [int(v) for v in state["counts"]]
+        self.computed, self.cached = (int(v) for v in state["origin"])
+        self.expert.rng.bit_generator.state = json.loads(state["expert_rng"])
+        if len(state["envs"]) != len(self.envs):
+            raise ValueError(f"the checkpoint holds {len(state['envs'])} expert envs, this run has {len(self.envs)}")
+        for env, env_state in zip(self.envs, state["envs"], strict=True):
+            restore_env_state(env, env_state)
+
+    def summary(self) -> dict:
+        """``results.json``'s record of the expert: its name, the episodes per condition and their origin."""
+        return {"expert": "mpc", "expert_episodes": sum(self.counts), "expert_episodes_computed": self.computed,
+                "expert_episodes_cached": self.cached}
+
+
+#: Eigenvalues of a recorded C_t below this share of its largest are raised to it (:func:`expert_covariance`).
+COVARIANCE_FLOOR = 1e-6
+
+
+def expert_covariance(episode: TensorDictBase) -> torch.Tensor:
+    """The recorded C_t ``(L, dU, dU)`` as positive-definite float64 matrices: symmetrised, eigenvalues raised to
+    at least :data:`COVARIANCE_FLOOR` × the largest. C_t = Q̃_uu⁻¹ is stored in float32 and can be ill-conditioned
+    (condition numbers of 1e5 and more were seen), so its rounded copy may have tiny or negative eigenvalues that
+    would make C_t⁻¹ meaningless; float32 resolves about 1e-7 of the largest eigenvalue, the floor is above it."""
+    cov = episode.get("expert_cov").to(torch.float64)
+    evals, evecs = torch.linalg.eigh(0.5 * (cov + cov.transpose(-1, -2)))
+    floor = evals.amax(-1, keepdim=True).clamp_min(1e-300) * COVARIANCE_FLOOR
+    evals = torch.maximum(evals, floor)
+    return evecs @ torch.diag_embed(evals) @ evecs.transpose(-1, -2)
+
+
+def expert_targets(episode: TensorDictBase, low: float = -1.0, high: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eq. 25's targets and precisions of an expert episode's steps, λ = 0 (module docstring of
+    :mod:`wnepo.gps.expert_imitation`): ``μ_t = clamp(K_t x_t + k_t, low, high)`` ``(L, dU)`` and ``C_t⁻¹``
+    ``(L, dU, dU)`` (of :func:`expert_covariance`), float32, from the recorded laws at the recorded states.
+
+    The clamp: the recorded law is affine about the plan it came from, and between replans its mean at the
+    actual state can leave the action box (measured: up to 5.4 on a dimension); the env executes the clamped
+    action, which is the expert's behaviour and what a clamped policy can reproduce. With no noise the target
+    is the executed action."""
+    K = episode.get("expert_K").to(torch.float64)
+    k = episode.get("expert_k").to(torch.float64)
+    x = episode.get("state").to(torch.float64)
+    mean = ((K @ x.unsqueeze(-1)).squeeze(-1) + k).clamp(low, high)
+    precision = torch.linalg.inv(expert_covariance(episode))
+    return mean.to(torch.float32), (0.5 * (precision + precision.transpose(-1, -2))).to(torch.float32)
+
+
+def controller_from_episode(episode: TensorDictBase, points: int):
+    """The walk's executed laws as a :class:`~wnepo.control.LinearGaussianController` of ``points`` rows
+    (float64; rows after the last executed step repeat it), as :meth:`MPCExpert.controller` builds it."""
+    from wnepo.control import LinearGaussianController
+
+    n = int(episode.shape[0])
+    idx = torch.tensor([min(i, n - 1) for i in range(max(points, n))])
+    return LinearGaussianController(*(episode.get(f"expert_{name}").to(torch.float64)[idx]
+                                      for name in ("K", "k", "cov")))
+
+
+__all__ = ["COVARIANCE_FLOOR", "EpisodeCache", "MPCEpisodeSource", "code_hash", "controller_from_episode",
+           "episode_key", "expert_covariance", "expert_targets"]
