@@ -336,3 +336,16 @@ def test_runs_with_the_mpc_expert_are_their_own_methods_beside_the_default_exper
     assert float(rows[-1]["distance_m_mean"]) == 1.0 and rows[-1]["seeds"] == "2"
     runs = read_table(sweep / "report" / "runs.csv")
     assert {r["run"]: r["algo"] for r in runs}["ilqg_mpc_biped_s0"] == "ilqg+mpc"  # listed as left out
+
+
+def test_one_report_over_two_sweeps_names_each_run_by_its_sweep(tmp_path, capsys):
+    lqr, mpc = tmp_path / "paper_48k", tmp_path / "paper_48k_mpc"
+    make_run(lqr, "gps_biped_s0", algo="gps", seed=0, distance=0.1, returns=[1.0, 2.0])
+    make_run(mpc, "gps_mpc_biped_s0", algo="gps", seed=0, distance=0.7, returns=[1.0, 2.0], expert="mpc")
+    assert main([str(lqr), str(mpc)]) == 2  # several folders need --out
+    assert "needs --out" in capsys.readouterr().err
+    out = tmp_path / "both"
+    assert main([str(lqr), str(mpc), "--out", str(out)]) == 0
+    runs = {r["run"]: r["algo"] for r in read_table(out / "runs.csv")}
+    assert runs == {"paper_48k/gps_biped_s0": "gps", "paper_48k_mpc/gps_mpc_biped_s0": "gps+mpc"}
+    assert "From `paper_48k + paper_48k_mpc`" in (out / "table3.md").read_text()

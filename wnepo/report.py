@@ -1,8 +1,11 @@
-"""``wnepo-report MULTIRUN_DIR [--out DIR]``: the paper's Table 3 and Figures 4–8 from a sweep's run folders.
+"""``wnepo-report MULTIRUN_DIR [MULTIRUN_DIR ...] [--out DIR]``: the paper's Table 3 and Figures 4–8 from a
+sweep's run folders.
 
 Every run directory under ``MULTIRUN_DIR`` (a folder with ``results.json`` and ``.hydra/config.yaml``, as
-``wnepo-train -m`` leaves them in ``multirun/DATE/TIME/ALGO_ENV_sSEED/``) is read, runs are grouped by
-``algo`` and each quantity is given as mean ± std over the seeds (sample std, n − 1; one seed shows no ±).
+``wnepo-train -m`` leaves them in ``multirun/DATE/TIME/ALGO_ENV_sSEED/``; several folders: all their runs in
+one report) is read, runs are grouped by method (``algo``; ``ALGO+EXPERT``, e.g. ``gps+mpc`` labelled
+"GPS (MPC expert)", for runs with another expert than the default, :func:`method_id`) and each quantity is
+given as mean ± std over the seeds (sample std, n − 1; one seed shows no ±).
 The report folder (default ``MULTIRUN_DIR/report/``) holds:
 
 * ``table3.md``, ``table3.csv``: distance (m), average steps for task completion (foot touchdowns), convergence
@@ -819,7 +822,7 @@ def plot_fig7(best: Run | None, path: Path) -> str:
 # ----------------------------------------------------------------------------------------------------- report
 
 
-def write_report(runs: list[Run], problems: list[Run], out: Path, *, env: str, root: Path,
+def write_report(runs: list[Run], problems: list[Run], out: Path, *, env: str, root_name: str,
                  imitation_iteration: int | None = None) -> dict:
     """Write every file of one environment's report into ``out``; returns ``summary.json``'s content."""
     out.mkdir(parents=True, exist_ok=True)
@@ -845,11 +848,11 @@ def write_report(runs: list[Run], problems: list[Run], out: Path, *, env: str, r
 
     rows = table_rows(methods)
     write_table_csv(rows, out / "table3.csv")
-    write_table_md(rows, out / "table3.md", env=env, root_name=root.name, runs=runs, problems=problems,
+    write_table_md(rows, out / "table3.md", env=env, root_name=root_name, runs=runs, problems=problems,
                    figures=figures, video=video)
     write_runs_csv(runs + problems, out / "runs.csv")
     summary = {
-        "multirun_dir": root.name, "env": env,
+        "multirun_dir": root_name, "env": env,
         "definitions": {
             "steps_for_task_completion": TOUCHDOWN_DEFINITION, "contact_threshold_n": CONTACT_THRESHOLD_N,
             "debounce_steps": DEBOUNCE_STEPS, "convergence": CONVERGENCE_DEFINITION,
@@ -884,15 +887,17 @@ def _json_default(value):
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
-def build_reports(root: Path, out: Path | None = None, *, env: str | None = None,
+def build_reports(root: Path | Sequence[Path], out: Path | None = None, *, env: str | None = None,
                   threshold: float = CONTACT_THRESHOLD_N, debounce: int = DEBOUNCE_STEPS,
                   curve_source: str | None = None, imitation_iteration: int | None = None,
                   log=None) -> dict[str, Path]:
     """Find, read and report every run under ``root``; returns ``{env: report folder}``.
 
     Args:
-        root: the multirun directory.
-        out: the report folder (default ``root/report``); with runs of several envs, one subfolder per env.
+        root: the multirun directory, or several (one report over all their runs, e.g. two sweeps of the same
+            methods with different experts; run names are then ``ROOT_NAME/RUN``).
+        out: the report folder (default ``root/report``; required with several roots); with runs of several
+            envs, one subfolder per env.
         env: report only this env's runs, into ``out`` itself.
         threshold, debounce: the touchdown counter's settings (:func:`count_touchdowns`).
         curve_source: use only the ``curve.csv`` rows of this source for Figure 8 and convergence.
@@ -900,20 +905,30 @@ def build_reports(root: Path, out: Path | None = None, *, env: str | None = None
         log: where the runs left out and the notes are reported (default: stderr).
 
     Raises:
-        ReportError: ``root`` is not a directory, holds no run, no valid run, or no run of ``env``; nothing
-            has been written then.
+        ReportError: a ``root`` is not a directory, they hold no run, no valid run, or no run of ``env``; or
+            several roots and no ``out``; nothing has been written then.
     """
     log = log if log is not None else sys.stderr
-    root = Path(root)
-    if not root.is_dir():
-        raise ReportError(f"{root} is not a directory")
-    out = Path(out) if out is not None else root / "report"
-    run_dirs = find_run_dirs(root, exclude=[out])
-    if not run_dirs:
-        raise ReportError(f"no runs under {root} (a run is a folder with results.json and .hydra/config.yaml, "
+    roots = [Path(root)] if isinstance(root, str | Path) else [Path(r) for r in root]
+    if not roots:
+        raise ReportError("no multirun directory given")
+    for r in roots:
+        if not r.is_dir():
+            raise ReportError(f"{r} is not a directory")
+    if out is None and len(roots) > 1:
+        raise ReportError("a report over several multirun directories needs --out")
+    out = Path(out) if out is not None else roots[0] / "report"
+    runs = []
+    for r in roots:
+        for d in find_run_dirs(r, exclude=[out]):
+            run = load_run(d, r, threshold=threshold, debounce=debounce, curve_source=curve_source)
+            if len(roots) > 1:
+                run.name = f"{r.name}/{run.name}"
+            runs.append(run)
+    where = " or ".join(str(r) for r in roots)
+    if not runs:
+        raise ReportError(f"no runs under {where} (a run is a folder with results.json and .hydra/config.yaml, "
                           f"e.g. multirun/DATE/TIME/ALGO_ENV_sSEED/ from `wnepo-train -m ...`)")
-    runs = [load_run(d, root, threshold=threshold, debounce=debounce, curve_source=curve_source)
-            for d in run_dirs]
     problems = [r for r in runs if not r.ok]
     for run in problems:
         print(f"wnepo-report: left out: {run.problem}", file=log)
@@ -922,28 +937,32 @@ def build_reports(root: Path, out: Path | None = None, *, env: str | None = None
             print(f"wnepo-report: note: {note}", file=log)
     valid = [r for r in runs if r.ok]
     if not valid:
-        raise ReportError(f"none of the {len(runs)} runs under {root} is usable (see above)")
+        raise ReportError(f"none of the {len(runs)} runs under {where} is usable (see above)")
     envs = sorted({r.env for r in valid})
     if env is not None:
         if env not in envs:
-            raise ReportError(f"no valid run of env {env!r} under {root}; found: {', '.join(envs)}")
+            raise ReportError(f"no valid run of env {env!r} under {where}; found: {', '.join(envs)}")
         envs = [env]
     targets = {envs[0]: out} if len(envs) == 1 else {e: out / e for e in envs}
     if len(envs) > 1:
         counts = ", ".join(f"{e}: {sum(r.env == e for r in valid)} runs" for e in envs)
         print(f"wnepo-report: runs of {len(envs)} environments ({counts}); writing one report per environment "
               f"into {', '.join(str(p) for p in targets.values())}", file=log)
+    name = " + ".join(r.name for r in roots)
     for env_name, folder in targets.items():
         write_report([r for r in valid if r.env == env_name], [r for r in problems if r.env in (env_name, None)],
-                     folder, env=env_name, root=root, imitation_iteration=imitation_iteration)
+                     folder, env=env_name, root_name=name, imitation_iteration=imitation_iteration)
     return targets
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``wnepo-report MULTIRUN_DIR [--out DIR]``: Table 3 and Figures 4-8 of a sweep, mean ± std over seeds."""
+    """``wnepo-report MULTIRUN_DIR [MULTIRUN_DIR ...] [--out DIR]``: Table 3 and Figures 4-8 of a sweep (or of
+    several together), mean ± std over seeds."""
     parser = argparse.ArgumentParser(prog="wnepo-report", description=main.__doc__)
-    parser.add_argument("multirun_dir", type=Path, help="a sweep's folder, e.g. multirun/2026-01-01/12-00-00")
-    parser.add_argument("--out", type=Path, default=None, help="report folder (default: MULTIRUN_DIR/report)")
+    parser.add_argument("multirun_dir", type=Path, nargs="+",
+                        help="a sweep's folder, e.g. multirun/2026-01-01/12-00-00; several: one report over all")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="report folder (default: MULTIRUN_DIR/report; required with several folders)")
     parser.add_argument("--env", default=None, help="report only the runs of this environment")
     parser.add_argument("--contact-threshold", type=float, default=CONTACT_THRESHOLD_N,
                         help=f"foot contact force (N) above which a foot is on the ground (default "

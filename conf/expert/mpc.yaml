@@ -9,7 +9,7 @@
 # lambda = 0 (wnepo/gps/expert_imitation.py); ppo and we_ppo use no expert and refuse it.
 name: mpc
 run_suffix: _mpc         # run folders are ALGO_mpc_ENV_sSEED, apart from the lqr expert's ALGO_ENV_sSEED
-episodes_per_condition: null  # expert episodes per condition in a run (null: no limit): ilqg and gps then end
+episodes_per_condition: null  # expert episodes per condition in a run (null: no limit): ilqg, gps, we_gps end
                               # training, wnepo and gps_ppo switch to PPO ("expert budget")
 eval_trials: null        # algo=ilqg's evaluation trials (each one an MPC episode); null: eval.trials
 cache_dir: null          # a folder of computed expert episodes shared by runs (wnepo/algos/mpc_source.py): an

@@ -323,3 +323,30 @@ def test_a_damaged_cache_entry_is_recomputed(tmp_path):
     assert results["expert_episodes_computed"] == 1 and results["expert_episodes_cached"] == 0
     results = run_training(_compose(*overrides), tmp_path / "c")
     assert results["expert_episodes_cached"] == 1
+
+
+def test_one_key_is_computed_by_one_process_at_a_time(tmp_path):
+    """Two claimants of one key (threads here; flock also excludes them, as it does processes) never overlap,
+    so parallel runs of one seed compute each expert episode once."""
+    import threading
+    import time
+
+    from wnepo.algos.mpc_source import EpisodeCache
+
+    cache, events = EpisodeCache(tmp_path), []
+
+    def claimant(name):
+        with cache.claim("k"):
+            events.append((name, "in"))
+            time.sleep(0.2)
+            events.append((name, "out"))
+
+    threads = [threading.Thread(target=claimant, args=(n,)) for n in "ab"]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert [e[1] for e in events] == ["in", "out", "in", "out"] and events[0][0] == events[1][0]
+    cache.put("k", {"x": torch.zeros(2)})
+    assert cache.get("k") is None  # an entry without the episode's keys is a miss
+    assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []

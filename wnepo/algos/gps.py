@@ -396,8 +396,9 @@ class Guidance:
         self._imitation_file.flush()
 
     def state_dict(self) -> dict:
-        """The BADMM trainer's state, the controller envs' runtime state, the iteration logs and the switch;
-        the policy's buffer when it is the method's own (WNEPO's D is saved by WE-PPO)."""
+        """The trainer's state (BADMM's, or with ``expert=mpc`` the expert imitation's, which holds the expert's
+        envs), the LQR controller envs' runtime state, the iteration logs and the switch; the policy's buffer when
+        it is the method's own (WNEPO's D is saved by WE-PPO)."""
         state = {"badmm": self.trainer.state_dict(), "guidance.history": dataclasses_to_json(self.history),
                  "guidance.switch": json.dumps(self.switch)}
         if self.setup is not None:  # the MPC expert's envs are in its trainer's state

@@ -271,7 +271,12 @@ class MPCExpertAlgorithm(Algorithm):
                 self.controllers[i] = LinearGaussianController(state[p + "K"], state[p + "k"], state[p + "cov"])
         if "history" in state:  # a checkpoint of a run, not only of the walks
             self.history = [[EpisodeReport(**r) for r in reports] for reports in json.loads(state["history"])]
-            self.source.load_state_dict(state["source"])
+            if "source" in state:
+                self.source.load_state_dict(state["source"])
+            else:  # written before MPCEpisodeSource: the expert's generator and the envs, no episode counts
+                self.source.load_state_dict({"counts": torch.tensor([len(self.history)] * self.num_conditions),
+                                             "expert_rng": state["expert_rng"], "origin": torch.tensor([0, 0]),
+                                             "envs": state["envs"]})
 
 
 def _mean(values) -> float:

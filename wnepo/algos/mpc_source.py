@@ -22,10 +22,14 @@ switch to their PPO phase with the reason ``"expert budget"``).
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import logging
 import os
+import socket
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -83,8 +87,15 @@ def episode_key(identity: dict, env_state: dict, expert_rng: dict, condition: in
 
 
 class EpisodeCache:
-    """A folder of ``KEY.pt`` files, each one computed MPC episode; written atomically, read with
-    ``weights_only``. An unreadable file is a miss (and is recomputed and overwritten)."""
+    """A folder of ``KEY.pt`` files, each one computed MPC episode; written atomically (a uniquely named
+    temporary file, then a rename), read with ``weights_only``. An unreadable or incomplete entry is a miss
+    (recomputed and overwritten).
+
+    :meth:`claim` serialises the computation of one key between processes on one machine (``fcntl.flock`` on
+    ``KEY.lock``, released when the holder finishes or dies): parallel runs of one seed (``-m`` with
+    ``n_jobs`` > 1) then compute each episode once, the others waiting for it. On a shared network folder the
+    lock may not hold; the worst case is an episode computed twice (same result, the last rename wins).
+    """
 
     def __init__(self, folder: str | os.PathLike):
         self.folder = Path(folder)
@@ -95,16 +106,37 @@ class EpisodeCache:
         if not path.exists():
             return None
         try:
-            return torch.load(path, weights_only=True)
+            entry = torch.load(path, weights_only=True)
+            missing = [k for k in ENTRY_KEYS if k not in entry]
+            if missing:
+                raise KeyError(f"no {', '.join(missing)}")
+            return entry
         except Exception as err:  # noqa: BLE001 - a damaged entry is recomputed
             log.warning("MPC episode cache: %s is unreadable (%s); recomputing", path, err)
             return None
 
     def put(self, key: str, entry: dict) -> None:
         path = self.folder / f"{key}.pt"
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        torch.save(entry, tmp)
-        os.replace(tmp, path)
+        tmp = path.with_name(f".{key}.{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
+        try:
+            torch.save(entry, tmp)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    @contextlib.contextmanager
+    def claim(self, key: str):
+        """Holds ``KEY.lock`` exclusively for the block (waits while another process holds it)."""
+        with open(self.folder / f"{key}.lock", "a") as handle:
+            fcntl.flock(handle, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+#: What a cache entry holds (an entry without one of them is a miss).
+ENTRY_KEYS = ("episode", "steps", "report", "env_after", "expert_rng_after")
 
 
 class MPCEpisodeSource:
@@ -168,32 +200,49 @@ class MPCEpisodeSource:
         ``expert_cov (L, dU, dU)``; ``report`` is its :class:`~wnepo.algos.mpc_expert.EpisodeReport` (the
         compute time is the one measured when it was computed).
         """
-        from wnepo.algos.mpc_expert import EpisodeReport, run_episode
+        from wnepo.algos.mpc_expert import run_episode
 
         if not self.budget_left(condition):
             raise RuntimeError(f"condition {condition} has run its expert.episodes_per_condition={self.limit} "
                                f"episodes")
         env = self.envs[condition]
-        key = None
-        if self.cache is not None:
-            key = episode_key(self.identity(), capture_env_state(env), self.expert.rng.bit_generator.state,
-                              condition)
+        if self.cache is None:
+            episode, report = run_episode(env, self.expert, self.horizon)
+            self.counts[condition] += 1
+            self.computed += 1
+            return episode, report, False
+        key = episode_key(self.identity(), capture_env_state(env), self.expert.rng.bit_generator.state, condition)
+        with self.cache.claim(key):
             entry = self.cache.get(key)
-            if entry is not None:
+            hit = None if entry is None else self._read_entry(entry)
+            if hit is not None:
+                episode, report = hit
                 restore_env_state(env, entry["env_after"])
                 self.expert.rng.bit_generator.state = json.loads(entry["expert_rng_after"])
                 self.counts[condition] += 1
                 self.cached += 1
-                episode = TensorDict.from_dict(entry["episode"], batch_size=[int(entry["steps"])])
-                return episode, EpisodeReport(**json.loads(entry["report"])), True
-        episode, report = run_episode(env, self.expert, self.horizon)
-        if key is not None:
+                return episode, report, True
+            episode, report = run_episode(env, self.expert, self.horizon)
             self.cache.put(key, {"episode": episode.to_dict(), "steps": int(episode.shape[0]),
                                  "report": json.dumps(report.as_dict()), "env_after": capture_env_state(env),
                                  "expert_rng_after": json.dumps(self.expert.rng.bit_generator.state)})
         self.counts[condition] += 1
         self.computed += 1
         return episode, report, False
+
+    @staticmethod
+    def _read_entry(entry: dict):
+        """``(episode, report)`` of a cache entry, or None (logged) when it does not parse; nothing is changed
+        before it has parsed."""
+        from wnepo.algos.mpc_expert import EpisodeReport
+
+        try:
+            episode = TensorDict.from_dict(entry["episode"], batch_size=[int(entry["steps"])])
+            json.loads(entry["expert_rng_after"])
+            return episode, EpisodeReport(**json.loads(entry["report"]))
+        except (TypeError, ValueError, KeyError, RuntimeError) as err:
+            log.warning("MPC episode cache: an entry does not parse (%s); recomputing", err)
+            return None
 
     def state_dict(self) -> dict:
         """The per-condition counts (and how many were computed and cached), the expert's generator and every
@@ -251,11 +300,15 @@ def expert_targets(episode: TensorDictBase, low: float = -1.0, high: float = 1.0
 
 
 def controller_from_episode(episode: TensorDictBase, points: int):
-    """The walk's executed laws as a :class:`~wnepo.control.LinearGaussianController` of ``points`` rows
-    (float64; rows after the last executed step repeat it), as :meth:`MPCExpert.controller` builds it."""
+    """The walk's executed laws as a :class:`~wnepo.control.LinearGaussianController` of ``points`` rows (rows
+    after the last executed step repeat it), as :meth:`MPCExpert.controller` builds it but from the episode's
+    float32 copy of the laws (float64 tensors of float32 values), so that a cached episode gives the same
+    controller as a computed one."""
     from wnepo.control import LinearGaussianController
 
     n = int(episode.shape[0])
+    if points < n:
+        raise ValueError(f"points={points} must be >= the {n} executed steps")
     idx = torch.tensor([min(i, n - 1) for i in range(max(points, n))])
     return LinearGaussianController(*(episode.get(f"expert_{name}").to(torch.float64)[idx]
                                       for name in ("K", "k", "cov")))

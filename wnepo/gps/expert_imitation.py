@@ -5,11 +5,12 @@ iLQG expert of :mod:`wnepo.control.mpc` instead of the KL-constrained LQR iterat
 :class:`ExpertImitationTrainer` takes the place of :class:`~wnepo.gps.trainer.BADMMTrainer`. One iteration:
 
 1. **Expert episodes** — one MPC episode per condition (:class:`~wnepo.algos.mpc_source.MPCEpisodeSource`:
-   the expert acts without noise, so ``algo.samples_per_condition`` does not apply; each reset draws new
-   contact). Every step goes into the policy's buffer with its executed law's mean μ^p_t = K_t x_t + k_t
-   clamped to the action box, i.e. the executed action (``"expert_mean"``, ``(dU,)``), and the precision
-   C_t⁻¹ (``"expert_precision"``, ``(dU, dU)``; C_t = Q̃_uu⁻¹ of the replan that produced the step, made
-   positive definite by :func:`~wnepo.algos.mpc_source.expert_covariance`), with ``("traj", "source") = 0``
+   the expert acts without noise by default, ``expert.action_noise=0``, so ``algo.samples_per_condition``
+   does not apply; each reset draws new contact). Every step goes into the policy's buffer with its executed
+   law's mean μ^p_t = K_t x_t + k_t clamped to the action box, i.e. the executed action up to float32
+   rounding when the expert acts without noise (``"expert_mean"``, ``(dU,)``), and the precision C_t⁻¹
+   (``"expert_precision"``, ``(dU, dU)``; C_t = Q̃_uu⁻¹ of the replan that produced the step, made positive
+   definite by :func:`~wnepo.algos.mpc_source.expert_covariance`), with ``("traj", "source") = 0``
    (:func:`~wnepo.algos.mpc_source.expert_targets` says why the clamp).
 2. **Policy step** — Eq. 25's precision-weighted regression of the network's mean on μ^p over every expert
    step in the buffer, then Σ^π by Eq. 24, as in BADMM (:func:`~wnepo.gps.trainer.fit_policy`).
@@ -28,9 +29,11 @@ improvement, which an MPC expert does not have (it takes no step), so ``controll
 at ``algo.max_imitation_fraction``. The paper's prose criterion is logged instead: ``policy_kl`` is
 KL(p ‖ π) at this iteration's expert states with p = N(μ^p_t, C_t).
 
-**The expert's steps under PPO** (``wnepo``'s practice phase): their ``action_log_prob`` is log N(u_t; μ^p_t,
-C_t) of the executed (noise-free) action, the density of the law the step recorded; the truncated importance
-ratio of :mod:`wnepo.algos.wnepo` applies to it. Policy steps in D carry zeros under the expert keys
+**The expert's steps under PPO** (``wnepo``'s practice phase): their ``action_log_prob`` is set to
+log N(u_t; μ^p_t, C_t) of the executed action (μ^p_t the clamped mean above, C_t made positive definite), the
+density of the law the step recorded; the truncated importance ratio of :mod:`wnepo.algos.wnepo` applies to it.
+Where C_t is small that density is large, so π_θ/p is small and the step weighs little in PPO unless π_θ is as
+sure of it as the expert. Policy steps in D carry zeros under the expert keys
 (:func:`with_expert_keys`); the imitation reads expert steps only.
 """
 
@@ -69,10 +72,11 @@ EXPERT_BUFFER_KEYS = (*BUFFER_KEYS, *EXPERT_KEYS)
 
 def with_expert_keys(steps: TensorDictBase, dU: int) -> TensorDictBase:
     """``steps`` (``[N]``, not the expert's) with zero ``expert_mean (N, dU)`` and ``expert_precision
-    (N, dU, dU)``, so that they share one buffer layout with the expert's steps (zero precision: no weight)."""
+    (N, dU, dU)`` on their device, so that they share one buffer layout with the expert's steps (zero
+    precision: no weight)."""
     n = steps.shape[0]
-    steps.set("expert_mean", torch.zeros(n, dU))
-    steps.set("expert_precision", torch.zeros(n, dU, dU))
+    steps.set("expert_mean", torch.zeros(n, dU, device=steps.device))
+    steps.set("expert_precision", torch.zeros(n, dU, dU, device=steps.device))
     return steps
 
 
@@ -117,6 +121,9 @@ class ExpertImitationTrainer:
         mean, precision = expert_targets(episode)
         episode.set("expert_mean", mean)
         episode.set("expert_precision", precision)
+        behaviour = torch.distributions.MultivariateNormal(mean.to(torch.float64),
+                                                           covariance_matrix=expert_covariance(episode))
+        episode.set("action_log_prob", behaviour.log_prob(episode.get("action").to(torch.float64)).to(torch.float32))
         episode.set(TRAJ_SOURCE_KEY, torch.full((steps,), SOURCE_CONTROLLER, dtype=torch.int64))
         episode.set(("collector", "traj_ids"),
                     torch.full((steps,), CONTROLLER_TRAJ_ID_OFFSET + self._episodes, dtype=torch.int64))
@@ -148,6 +155,10 @@ class ExpertImitationTrainer:
                                      if cached else [f"MPC episode computed in {report.compute_s:.0f} s"]))
         entry = GPSIterationLog(IterationLog(self.iteration, logs, rollout_s=time.perf_counter() - start))
         self.iteration += 1
+        if self.imitated and not imitate:  # PPO has trained the std head since the last Eq. 24
+            with torch.no_grad():
+                obs = torch.cat([ep.get("observation") for ep in episodes])
+                self.policy_cov = torch.diag(self.actor.std(obs).to(torch.float64).pow(2).mean(0))
         if imitate:
             start = time.perf_counter()
             if self.normalizer is not None:
