@@ -99,15 +99,18 @@ def test_negative_returns_and_flat_curves():
     returns = [-100.0] * 10 + [-10.0] * 30
     conv = convergence_episode(episodes, returns, window=1)
     assert conv.tolerance == pytest.approx(4.5) and conv.episode == 11
-    assert convergence_episode([1, 2, 3], [25.0, 25.0, 25.0], window=1).episode == 1
-    assert convergence_episode([7], [-3.0]).episode == 7
+    assert convergence_episode(list(range(1, 6)), [25.0] * 5, window=1).episode == 1
+    # a handful of episodes (4 expert episodes, say) says nothing about convergence
+    assert convergence_episode([1, 2, 3], [25.0, 25.0, 25.0], window=1).episode is None
+    assert convergence_episode([7], [-3.0]).episode is None
+    assert convergence_episode([1, 2, 3], [25.0] * 3, window=1, min_tail_episodes=1).episode == 1
 
 
 @given(st.integers(1, 60), st.integers(1, 60))
 def test_step_curve_converges_at_the_step(before, after):
     episodes = list(range(1, before + after + 1))
     conv = convergence_episode(episodes, [0.0] * before + [100.0] * after, window=1)
-    expected = before + 1 if after >= math.ceil(0.1 * (before + after)) else None
+    expected = before + 1 if after >= max(5, math.ceil(0.1 * (before + after))) else None
     assert conv.episode == expected
 
 

@@ -55,6 +55,8 @@ SMOOTHING_FRACTION = 0.05
 CONVERGENCE_TOLERANCE = 0.05
 #: A run has converged only if its smoothed return stays in the band for at least this fraction of its episodes.
 MIN_TAIL_FRACTION = 0.10
+#: ... and at least this many episodes (a run of a few expert episodes says nothing about convergence).
+MIN_TAIL_EPISODES = 5
 #: A method "fails" (paper: GPS-PPO) where its mean evaluation fall rate exceeds this.
 FAILURE_FALL_RATE = 0.5
 
@@ -92,7 +94,8 @@ CONVERGENCE_DEFINITION = (f"the training return (curve.csv) smoothed by a traili
                           f"{CONVERGENCE_TOLERANCE} x max(|final smoothed value|, max - min of the smoothed curve); "
                           f"the convergence episode is the first episode from which the smoothed return stays in "
                           f"the band around its final value to the end; 'Not converged' if that tail is shorter "
-                          f"than {MIN_TAIL_FRACTION:.0%} of N, or for a method where most seeds did not converge")
+                          f"than {MIN_TAIL_FRACTION:.0%} of N or {MIN_TAIL_EPISODES} episodes, or for a method where "
+                          f"most seeds did not converge")
 
 
 class ReportError(Exception):
@@ -193,7 +196,8 @@ class Convergence:
 
 def convergence_episode(episodes: Sequence[int], returns: Sequence[float], window: int | None = None, *,
                         tolerance_fraction: float = CONVERGENCE_TOLERANCE,
-                        min_tail_fraction: float = MIN_TAIL_FRACTION) -> Convergence:
+                        min_tail_fraction: float = MIN_TAIL_FRACTION,
+                        min_tail_episodes: int = MIN_TAIL_EPISODES) -> Convergence:
     """The first episode after which the smoothed return stays within a band around its final value.
 
     The returns are smoothed by a trailing moving mean over ``window`` episodes (default
@@ -204,7 +208,8 @@ def convergence_episode(episodes: Sequence[int], returns: Sequence[float], windo
     band around a negative or near-zero final value would be meaningless). Scaling the returns by a positive
     factor or negating them leaves the answer unchanged. The run has converged at the first smoothed point
     from which every later point lies in the band, provided that tail holds at least
-    ``ceil(min_tail_fraction × N)`` points; otherwise (a curve still moving at the end) it has not.
+    ``max(min_tail_episodes, ceil(min_tail_fraction × N))`` points; otherwise (a curve still moving at the end,
+    or too short to tell) it has not.
 
     Args:
         episodes: episode numbers of the rows, increasing (``curve.csv``'s ``episode``).
@@ -212,6 +217,7 @@ def convergence_episode(episodes: Sequence[int], returns: Sequence[float], windo
         window: smoothing window in episodes.
         tolerance_fraction: the band's relative half-width.
         min_tail_fraction: the shortest in-band tail, as a fraction of N.
+        min_tail_episodes: the shortest in-band tail in points, whatever N.
     """
     returns = np.asarray(returns, dtype=np.float64)
     n = len(returns)
@@ -224,7 +230,7 @@ def convergence_episode(episodes: Sequence[int], returns: Sequence[float], windo
     outside = np.flatnonzero(np.abs(smoothed - final) > tolerance)
     start = int(outside[-1]) + 1 if outside.size else 0
     tail = len(smoothed) - start
-    required = max(1, math.ceil(min_tail_fraction * n))
+    required = max(1, int(min_tail_episodes), math.ceil(min_tail_fraction * n))
     episode = int(episodes[start + window - 1]) if tail >= required else None
     return Convergence(episode=episode, window=window, final=final, tolerance=tolerance, tail=tail,
                        required_tail=required)
@@ -631,8 +637,16 @@ def _pyplot():
 
 
 def _colors(methods: list[str]) -> dict[str, tuple]:
+    """A colour per method; a method's other-expert variants (``gps+mpc``) share its colour (and are drawn
+    with :func:`_variant_marker`)."""
     cmap = _pyplot().get_cmap("tab10")
-    return {algo: cmap(i % 10) for i, algo in enumerate(methods)}
+    bases = list(dict.fromkeys(m.partition("+")[0] for m in methods))
+    return {m: cmap(bases.index(m.partition("+")[0]) % 10) for m in methods}
+
+
+def _variant_marker(method: str, default: str | None = None) -> str | None:
+    """The marker that sets a method's other-expert variant apart from it in a figure (squares)."""
+    return "s" if "+" in method else default
 
 
 def _save(fig, path: Path) -> None:
@@ -680,7 +694,8 @@ def plot_fig8(methods: list[MethodSummary], path: Path) -> str:
             lo, hi = min(int(e[0]) for e, _ in smoothed), max(int(e[-1]) for e, _ in smoothed)
         grid = np.linspace(lo, hi, min(hi - lo + 1, 2000))
         curves = [np.interp(grid, e, s, left=np.nan, right=np.nan) for e, s in smoothed]
-        _band(ax, grid, curves, colors[m.algo], f"{label(m.algo)} (n={len(m.runs)})")
+        _band(ax, grid, curves, colors[m.algo], f"{label(m.algo)} (n={len(m.runs)})",
+              ":" if "+" in m.algo else "-", _variant_marker(m.algo) if len(grid) < 50 else None)
     ax.set_xlabel("training episodes (every interaction, controller rollouts included)")
     ax.set_ylabel(f"return (moving mean over {SMOOTHING_FRACTION:.0%} of episodes)")
     ax.set_title("Figure 8: return during training, mean ± std over seeds")
@@ -717,7 +732,8 @@ def plot_fig4(methods: list[MethodSummary], path: Path) -> str:
                 continue
             grid = np.array(sorted(set().union(*per_run)))
             curves = [np.array([c.get(x, np.nan) for x in grid]) for c in per_run]
-            _band(ax, grid, curves, colors[m.algo], f"{label(m.algo)} {suffix} (n={len(per_run)})", style, "o")
+            _band(ax, grid, curves, colors[m.algo], f"{label(m.algo)} {suffix} (n={len(per_run)})", style,
+                  _variant_marker(m.algo, "o"))
             drawn = True
     if not drawn:
         plt.close(fig)
@@ -756,7 +772,7 @@ def plot_fig5(methods: list[MethodSummary], path: Path, iteration: int | None = 
             continue
         grid = np.array(sorted(set().union(*per_run)))
         _band(ax, grid, [np.array([c.get(x, np.nan) for x in grid]) for c in per_run], colors[m.algo],
-              f"{label(m.algo)} (n={len(per_run)})", marker="o")
+              f"{label(m.algo)} (n={len(per_run)})", ":" if "+" in m.algo else "-", _variant_marker(m.algo, "o"))
         drawn = True
     if not drawn:
         plt.close(fig)

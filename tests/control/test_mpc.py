@@ -350,3 +350,41 @@ def test_one_key_is_computed_by_one_process_at_a_time(tmp_path):
     cache.put("k", {"x": torch.zeros(2)})
     assert cache.get("k") is None  # an entry without the episode's keys is a miss
     assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_cache_keys_frame_their_values_so_distinct_values_never_collide():
+    import hashlib
+
+    from hypothesis import given
+    from hypothesis import strategies as st
+
+    from wnepo.algos.mpc_source import _hash_value
+
+    def key(value):
+        h = hashlib.sha256()
+        _hash_value(h, value)
+        return h.hexdigest()
+
+    assert key([1, 23]) != key([12, 3]) and key([1, 2]) != key((1, 2)) and key("1") != key(1)
+    assert key(torch.zeros(2)) != key(torch.zeros(2, dtype=torch.float64)) != key(torch.zeros(1, 2))
+    values = st.recursive(st.integers() | st.text(max_size=3) | st.booleans(),
+                          lambda inner: st.lists(inner, max_size=3), max_leaves=6)
+
+    @given(values, values)
+    def distinct(a, b):
+        if a != b or type(a) is not type(b):
+            assert key(a) != key(b)
+
+    distinct()
+
+
+def test_the_code_hash_reads_every_file_and_function_an_episode_depends_on(monkeypatch):
+    import wnepo.algos.mpc_expert as mpc_expert
+    from wnepo.algos import mpc_source
+
+    before = mpc_source.code_hash()
+    assert before == mpc_source.code_hash()
+    monkeypatch.setattr(mpc_source, "CODE_OBJECTS", ("wnepo.algos.mpc_expert:run_episode",))
+    only_run_episode = mpc_source.code_hash()
+    monkeypatch.setattr(mpc_expert, "run_episode", mpc_expert.biped_expert)  # "edit" the episode loop
+    assert mpc_source.code_hash() != only_run_episode != before

@@ -13,10 +13,11 @@ before it (its random generator draws the initial pose and the contact), the exp
 generator, the config and the code. ``expert.cache_dir`` keeps each computed episode under a key that hashes
 exactly those (:func:`episode_key`), with the env's and the expert generator's state *after* it; a run that
 finds its key restores both, so it continues exactly as if it had computed the episode (tested). Delete the
-folder to recompute; a change to the planner's, its cost's or the env's code (:data:`CODE_FILES`) changes every key.
+folder to recompute; a change to the planner's, its cost's, the env's or the episode loop's code, or to a
+library version (:func:`code_hash`), changes every key.
 
 ``expert.episodes_per_condition`` (null: no limit) caps the expert episodes of a run per condition: the
-methods stop asking for them there (``algo=ilqg`` and ``gps`` end training, ``wnepo`` and ``gps_ppo``
+methods stop asking for them there (``algo=ilqg``, ``gps`` and ``we_gps`` end training, ``wnepo`` and ``gps_ppo``
 switch to their PPO phase with the reason ``"expert budget"``).
 """
 
@@ -33,7 +34,6 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
@@ -44,36 +44,61 @@ log = logging.getLogger(__name__)
 
 #: Keys of ``cfg.expert`` that say how much of the expert a run uses, not what an episode is.
 RUN_KEYS = ("cache_dir", "episodes_per_condition", "eval_trials", "run_suffix")
-#: The code an MPC episode depends on (relative to the ``wnepo`` package): its hash is part of every key.
-#: (The planner, its cost and the env; not the methods around them, so that editing a method keeps the cache.)
-CODE_FILES = ("control/mpc.py", "control/biped_cost.py", "envs/factory.py",
-              "envs/faults.py", "envs/registration.py", "envs/biped/domain.py", "envs/biped/model.py",
+#: The code an MPC episode depends on: whole modules (relative to the ``wnepo`` package) and, of the modules
+#: that also hold the methods around the expert, the functions that build and run it. Their text is part of
+#: every key, so that editing the planner, its cost, the env or the episode loop invalidates the cache while
+#: editing a method does not.
+CODE_FILES = ("control/mpc.py", "control/biped_cost.py", "envs/factory.py", "envs/faults.py",
+              "envs/registration.py", "envs/runtime_state.py", "envs/biped/domain.py", "envs/biped/model.py",
               "envs/biped/physics.py", "envs/biped/reset.py", "envs/biped/task.py")
+CODE_OBJECTS = ("wnepo.algos.mpc_expert:biped_expert", "wnepo.algos.mpc_expert:pd_law",
+                "wnepo.algos.mpc_expert:run_episode", "wnepo.algos.mpc_expert:EpisodeReport",
+                "wnepo.algos.mpc_expert:settings_from_config", "wnepo.algos.ilqg:pd_stance_controller")
+#: The libraries whose versions are part of every key.
+LIBRARIES = ("mujoco", "dm_control", "numpy", "torch", "torchrl")
 
 
 def code_hash() -> str:
-    """SHA-256 over :data:`CODE_FILES` and the MuJoCo version."""
+    """SHA-256 over :data:`CODE_FILES`, the source of :data:`CODE_OBJECTS` and the versions of :data:`LIBRARIES`."""
+    import importlib
+    import importlib.metadata
+    import inspect
+
     root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256(mujoco.__version__.encode())
+    h = hashlib.sha256()
+    for name in LIBRARIES:
+        _hash_value(h, (name, importlib.metadata.version(name.replace("_", "-"))))
     for name in CODE_FILES:
-        h.update(name.encode())
-        h.update((root / name).read_bytes())
+        _hash_value(h, (name, (root / name).read_bytes()))
+    for name in CODE_OBJECTS:
+        module, _, attribute = name.partition(":")
+        _hash_value(h, (name, inspect.getsource(getattr(importlib.import_module(module), attribute))))
     return h.hexdigest()
 
 
 def _hash_value(h, value: Any) -> None:
+    """Feeds ``value`` to ``h`` with its type and length, so that distinct values never feed the same bytes
+    (``[1, 23]`` and ``[12, 3]``, a list and a tuple)."""
+    def frame(tag: str, payload: bytes) -> None:
+        h.update(f"{tag}:{len(payload)}:".encode())
+        h.update(payload)
+
     if isinstance(value, torch.Tensor):
-        h.update(str((value.dtype, tuple(value.shape))).encode())
-        h.update(value.detach().cpu().contiguous().numpy().tobytes())
+        frame("tensor", str((value.dtype, tuple(value.shape))).encode())
+        frame("data", value.detach().cpu().contiguous().numpy().tobytes())
     elif isinstance(value, dict):
+        frame("dict", str(len(value)).encode())
         for k in sorted(value, key=str):
-            h.update(str(k).encode())
+            frame("key", str(k).encode())
             _hash_value(h, value[k])
     elif isinstance(value, list | tuple):
+        frame(type(value).__name__, str(len(value)).encode())
         for v in value:
             _hash_value(h, v)
+    elif isinstance(value, bytes):
+        frame("bytes", value)
     else:
-        h.update(repr(value).encode())
+        frame(type(value).__name__, repr(value).encode())
 
 
 def episode_key(identity: dict, env_state: dict, expert_rng: dict, condition: int) -> str:
@@ -314,5 +339,5 @@ def controller_from_episode(episode: TensorDictBase, points: int):
                                       for name in ("K", "k", "cov")))
 
 
-__all__ = ["COVARIANCE_FLOOR", "EpisodeCache", "MPCEpisodeSource", "code_hash", "controller_from_episode",
-           "episode_key", "expert_covariance", "expert_targets"]
+__all__ = ["CODE_FILES", "CODE_OBJECTS", "COVARIANCE_FLOOR", "LIBRARIES", "EpisodeCache", "MPCEpisodeSource",
+           "code_hash", "controller_from_episode", "episode_key", "expert_covariance", "expert_targets"]
