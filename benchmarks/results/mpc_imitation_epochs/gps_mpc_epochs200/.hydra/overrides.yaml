@@ -1,0 +1,10 @@
+- +experiment=paper
+- expert=mpc
+- algo=gps
+- seed=0
+- algo.num_conditions=2
+- expert.episodes_per_condition=2
+- expert.cache_dir=benchmarks/results/paper_48k_mpc/expert_cache
+- budget.env_steps=48000
+- algo.badmm.policy_epochs=200
+- progress=false
