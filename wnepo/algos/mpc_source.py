@@ -327,16 +327,16 @@ def expert_targets(episode: TensorDictBase, low: float = -1.0, high: float = 1.0
 def controller_from_episode(episode: TensorDictBase, points: int):
     """The walk's executed laws as a :class:`~wnepo.control.LinearGaussianController` of ``points`` rows (rows
     after the last executed step repeat it), as :meth:`MPCExpert.controller` builds it but from the episode's
-    float32 copy of the laws (float64 tensors of float32 values), so that a cached episode gives the same
-    controller as a computed one."""
+    float32 copy of the laws (float64 tensors of float32 values; C_t made positive definite by
+    :func:`expert_covariance`), so that a cached episode gives the same controller as a computed one."""
     from wnepo.control import LinearGaussianController
 
     n = int(episode.shape[0])
     if points < n:
         raise ValueError(f"points={points} must be >= the {n} executed steps")
     idx = torch.tensor([min(i, n - 1) for i in range(max(points, n))])
-    return LinearGaussianController(*(episode.get(f"expert_{name}").to(torch.float64)[idx]
-                                      for name in ("K", "k", "cov")))
+    K, k = (episode.get(f"expert_{name}").to(torch.float64)[idx] for name in ("K", "k"))
+    return LinearGaussianController(K, k, expert_covariance(episode)[idx])
 
 
 __all__ = ["CODE_FILES", "CODE_OBJECTS", "COVARIANCE_FLOOR", "LIBRARIES", "EpisodeCache", "MPCEpisodeSource",
