@@ -644,6 +644,11 @@ def _colors(methods: list[str]) -> dict[str, tuple]:
     return {m: cmap(bases.index(m.partition("+")[0]) % 10) for m in methods}
 
 
+def _variant_line(method: str) -> str:
+    """The line that sets a method's other-expert variant apart from it (dotted)."""
+    return ":" if "+" in method else "-"
+
+
 def _variant_marker(method: str, default: str | None = None) -> str | None:
     """The marker that sets a method's other-expert variant apart from it in a figure (squares)."""
     return "s" if "+" in method else default
@@ -695,7 +700,7 @@ def plot_fig8(methods: list[MethodSummary], path: Path) -> str:
         grid = np.linspace(lo, hi, min(hi - lo + 1, 2000))
         curves = [np.interp(grid, e, s, left=np.nan, right=np.nan) for e, s in smoothed]
         _band(ax, grid, curves, colors[m.algo], f"{label(m.algo)} (n={len(m.runs)})",
-              ":" if "+" in m.algo else "-", _variant_marker(m.algo) if len(grid) < 50 else None)
+              _variant_line(m.algo), _variant_marker(m.algo) if len(grid) < 50 else None)
     ax.set_xlabel("training episodes (every interaction, controller rollouts included)")
     ax.set_ylabel(f"return (moving mean over {SMOOTHING_FRACTION:.0%} of episodes)")
     ax.set_title("Figure 8: return during training, mean ± std over seeds")
@@ -772,7 +777,7 @@ def plot_fig5(methods: list[MethodSummary], path: Path, iteration: int | None = 
             continue
         grid = np.array(sorted(set().union(*per_run)))
         _band(ax, grid, [np.array([c.get(x, np.nan) for x in grid]) for c in per_run], colors[m.algo],
-              f"{label(m.algo)} (n={len(per_run)})", ":" if "+" in m.algo else "-", _variant_marker(m.algo, "o"))
+              f"{label(m.algo)} (n={len(per_run)})", _variant_line(m.algo), _variant_marker(m.algo, "o"))
         drawn = True
     if not drawn:
         plt.close(fig)

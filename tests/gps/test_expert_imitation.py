@@ -43,7 +43,7 @@ def _random_episode(n=7, dU=6, dX=24, seed=0):
 
 def test_expert_targets_are_the_recorded_law_at_the_recorded_state():
     episode = _random_episode()
-    mean, precision = expert_targets(episode)
+    mean, precision, _ = expert_targets(episode)
     assert bool((mean.abs() == 1).any()) and bool((mean.abs() < 1).any())
     K, k, cov, x = (episode.get(key).double().numpy() for key in ("expert_K", "expert_k", "expert_cov", "state"))
     for t in range(episode.shape[0]):  # one step at a time, in numpy: the oracle

@@ -233,24 +233,22 @@ class MPCEpisodeSource:
         env = self.envs[condition]
         if self.cache is None:
             episode, report = run_episode(env, self.expert, self.horizon)
-            self.counts[condition] += 1
-            self.computed += 1
-            return episode, report, False
-        key = episode_key(self.identity(), capture_env_state(env), self.expert.rng.bit_generator.state, condition)
-        with self.cache.claim(key):
-            entry = self.cache.get(key)
-            hit = None if entry is None else self._read_entry(entry)
-            if hit is not None:
-                episode, report = hit
-                restore_env_state(env, entry["env_after"])
-                self.expert.rng.bit_generator.state = json.loads(entry["expert_rng_after"])
-                self.counts[condition] += 1
-                self.cached += 1
-                return episode, report, True
-            episode, report = run_episode(env, self.expert, self.horizon)
-            self.cache.put(key, {"episode": episode.to_dict(), "steps": int(episode.shape[0]),
-                                 "report": json.dumps(report.as_dict()), "env_after": capture_env_state(env),
-                                 "expert_rng_after": json.dumps(self.expert.rng.bit_generator.state)})
+        else:
+            key = episode_key(self.identity(), capture_env_state(env), self.expert.rng.bit_generator.state,
+                              condition)
+            with self.cache.claim(key):
+                entry = self.cache.get(key)
+                hit = None if entry is None else self._read_entry(entry)
+                if hit is not None:
+                    restore_env_state(env, entry["env_after"])
+                    self.expert.rng.bit_generator.state = json.loads(entry["expert_rng_after"])
+                    self.counts[condition] += 1
+                    self.cached += 1
+                    return (*hit, True)
+                episode, report = run_episode(env, self.expert, self.horizon)
+                self.cache.put(key, {"episode": episode.to_dict(), "steps": int(episode.shape[0]),
+                                     "report": json.dumps(report.as_dict()), "env_after": capture_env_state(env),
+                                     "expert_rng_after": json.dumps(self.expert.rng.bit_generator.state)})
         self.counts[condition] += 1
         self.computed += 1
         return episode, report, False
@@ -307,10 +305,12 @@ def expert_covariance(episode: TensorDictBase) -> torch.Tensor:
     return evecs @ torch.diag_embed(evals) @ evecs.transpose(-1, -2)
 
 
-def expert_targets(episode: TensorDictBase, low: float = -1.0, high: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+def expert_targets(episode: TensorDictBase, low: float = -1.0,
+                   high: float = 1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Eq. 25's targets and precisions of an expert episode's steps, λ = 0 (module docstring of
     :mod:`wnepo.gps.expert_imitation`): ``μ_t = clamp(K_t x_t + k_t, low, high)`` ``(L, dU)`` and ``C_t⁻¹``
-    ``(L, dU, dU)`` (of :func:`expert_covariance`), float32, from the recorded laws at the recorded states.
+    ``(L, dU, dU)``, float32, from the recorded laws at the recorded states; and the C_t they use ``(L, dU, dU)``
+    float64 (of :func:`expert_covariance`).
 
     The clamp: the recorded law is affine about the plan it came from, and between replans its mean at the
     actual state can leave the action box (measured: up to 5.4 on a dimension); the env executes the clamped
@@ -320,8 +320,9 @@ def expert_targets(episode: TensorDictBase, low: float = -1.0, high: float = 1.0
     k = episode.get("expert_k").to(torch.float64)
     x = episode.get("state").to(torch.float64)
     mean = ((K @ x.unsqueeze(-1)).squeeze(-1) + k).clamp(low, high)
-    precision = torch.linalg.inv(expert_covariance(episode))
-    return mean.to(torch.float32), (0.5 * (precision + precision.transpose(-1, -2))).to(torch.float32)
+    cov = expert_covariance(episode)
+    precision = torch.linalg.inv(cov)
+    return mean.to(torch.float32), (0.5 * (precision + precision.transpose(-1, -2))).to(torch.float32), cov
 
 
 def controller_from_episode(episode: TensorDictBase, points: int):

@@ -48,7 +48,7 @@ import torch
 from tensordict import TensorDictBase
 
 from wnepo.algos.ilqg import ConditionLog, IterationLog
-from wnepo.algos.mpc_source import MPCEpisodeSource, expert_covariance, expert_targets
+from wnepo.algos.mpc_source import MPCEpisodeSource, expert_targets
 from wnepo.buffers import SOURCE_CONTROLLER, TRAJ_SOURCE_KEY
 from wnepo.envs.runtime_state import capture_env_state, restore_env_state
 from wnepo.gps.badmm import gaussian_kl
@@ -61,6 +61,7 @@ from wnepo.gps.trainer import (
     controller_steps,
     evaluate_policy_rollouts,
     fit_policy,
+    policy_covariance_at,
     policy_step_state,
 )
 
@@ -118,11 +119,11 @@ class ExpertImitationTrainer:
     def _store(self, episode: TensorDictBase) -> TensorDictBase:
         steps = episode.shape[0]
         episode = episode.clone(False)
-        mean, precision = expert_targets(episode)
+        mean, precision, cov = expert_targets(episode)
         episode.set("expert_mean", mean)
         episode.set("expert_precision", precision)
-        behaviour = torch.distributions.MultivariateNormal(mean.to(torch.float64),
-                                                           covariance_matrix=expert_covariance(episode))
+        episode.set("expert_cov", cov)  # the repaired C_t (float64) for policy_kl; the buffer does not keep it
+        behaviour = torch.distributions.MultivariateNormal(mean.to(torch.float64), covariance_matrix=cov)
         episode.set("action_log_prob", behaviour.log_prob(episode.get("action").to(torch.float64)).to(torch.float32))
         episode.set(TRAJ_SOURCE_KEY, torch.full((steps,), SOURCE_CONTROLLER, dtype=torch.int64))
         episode.set(("collector", "traj_ids"),
@@ -139,12 +140,11 @@ class ExpertImitationTrainer:
             The iteration's log, or None when ``stop()`` (the budget) interrupted the expert episodes.
         """
         start = time.perf_counter()
-        episodes, logs, from_cache = [], [], 0
+        episodes, logs = [], []
         for c in range(self.source.num_conditions):
             if stop is not None and stop():
                 return None
             episode, report, cached = self.source.next_episode(c)
-            from_cache += int(cached)
             if record is not None:
                 record(episode)
             episodes.append(self._store(episode))
@@ -156,9 +156,7 @@ class ExpertImitationTrainer:
         entry = GPSIterationLog(IterationLog(self.iteration, logs, rollout_s=time.perf_counter() - start))
         self.iteration += 1
         if self.imitated and not imitate:  # PPO has trained the std head since the last Eq. 24
-            with torch.no_grad():
-                obs = torch.cat([ep.get("observation") for ep in episodes])
-                self.policy_cov = torch.diag(self.actor.std(obs).to(torch.float64).pow(2).mean(0))
+            self.policy_cov = policy_covariance_at(self.actor, torch.cat([ep.get("observation") for ep in episodes]))
         if imitate:
             start = time.perf_counter()
             if self.normalizer is not None:
@@ -185,15 +183,14 @@ class ExpertImitationTrainer:
 
     @torch.no_grad()
     def policy_kl(self, episodes: Sequence[TensorDictBase]) -> float:
-        """Mean KL(p ‖ π) over the steps of ``episodes``, p = N(μ^p_t, C_t) the expert's law at each step and
-        π = N(μ_θ(o_t), Σ^π)."""
+        """Mean KL(p ‖ π) over the steps of ``episodes`` (as :meth:`_store` returns them, C_t repaired), p =
+        N(μ^p_t, C_t) the expert's law at each step and π = N(μ_θ(o_t), Σ^π)."""
         data = torch.cat([ep.select("observation", "expert_mean", "expert_cov") for ep in episodes])
         mean_pi = self.actor.mean(data.get("observation")).to(torch.float64)
         if not bool(torch.isfinite(mean_pi).all()):
             raise NonFinitePolicyError(f"iteration {self.iteration - 1}: the policy returned a non-finite action "
                                        f"at an expert state")
-        kl = gaussian_kl(data.get("expert_mean").to(torch.float64), expert_covariance(data), mean_pi,
-                         self.policy_cov)
+        kl = gaussian_kl(data.get("expert_mean").to(torch.float64), data.get("expert_cov"), mean_pi, self.policy_cov)
         value = float(kl.mean())
         return value if math.isfinite(value) else math.nan
 

@@ -199,6 +199,13 @@ def policy_step_state(settings: BADMMSettings, actor, obs_dim: int, seed: int, m
             FaultCounter("non-finite imitation loss", max_consecutive_faults))
 
 
+@torch.no_grad()
+def policy_covariance_at(actor, observations: torch.Tensor) -> torch.Tensor:
+    """Σ^π ``(dU, dU)`` float64 when the policy was not just set by Eq. 24 (e.g. PPO has trained its std head
+    since): the mean of diag σ(o)² over ``observations (N, dO)`` (cbfinn/gps's ``pol_S += mean pol_sig``)."""
+    return torch.diag(actor.std(observations).to(torch.float64).pow(2).mean(0))
+
+
 def fit_policy(actor, optimizer, observations: torch.Tensor, target: torch.Tensor, precision: torch.Tensor,
                settings: BADMMSettings, *, generator: torch.Generator,
                faults: FaultCounter) -> tuple[list[float], torch.Tensor]:
@@ -361,7 +368,8 @@ class BADMMTrainer:
         observations = [_episode_observations(eps, self.controllers.points) for eps in episodes]
         notes: list[str] = []
         if self.imitated and not imitate:
-            self.policy_cov = self._policy_covariance_at(samples, observations)
+            self.policy_cov = policy_covariance_at(
+                self.actor, torch.cat([o[smp.mask] for o, smp in zip(observations, samples, strict=True)]))
         terms = self.policy_terms(samples, observations, notes) if self.imitated else None
         self.controllers.update(samples, logs, timing, terms)
         entry = GPSIterationLog(IterationLog(self.controllers.iteration, logs, **timing), notes=notes)
@@ -380,13 +388,6 @@ class BADMMTrainer:
         if self.policy_envs is not None:
             self.evaluate_policy(entry)
         return entry
-
-    @torch.no_grad()
-    def _policy_covariance_at(self, samples: Sequence[Samples], observations: Sequence[torch.Tensor]) -> torch.Tensor:
-        """Σ^π when the policy was not just set by Eq. 24 (e.g. PPO has trained its std head since): the mean of
-        diag σ(o)² over the live sample observations (cbfinn/gps's ``pol_S += mean pol_sig``)."""
-        obs = torch.cat([o[smp.mask] for o, smp in zip(observations, samples, strict=True)])
-        return torch.diag(self.actor.std(obs).to(torch.float64).pow(2).mean(0))
 
     def policy_terms(self, samples: Sequence[Samples], observations: Sequence[torch.Tensor],
                      notes: list[str]) -> list[PolicyTerm | None]:
@@ -512,6 +513,5 @@ def settings_from_config(algo) -> BADMMSettings:
 
 
 __all__ = ["BADMMSettings", "BADMMTrainer", "BUFFER_KEYS", "GPSIterationLog", "NonFinitePolicyError",
-           "buffer_contents", "controller_steps", "evaluate_policy_rollouts", "fit_policy", "policy_step_state",
-           "settings_from_config"]
-
+           "buffer_contents", "controller_steps", "evaluate_policy_rollouts", "fit_policy", "policy_covariance_at",
+           "policy_step_state", "settings_from_config"]
