@@ -96,8 +96,8 @@ def raw_pair(steps: int) -> float:
 
 
 def _controller(env, seed=0):
-    from wnepo.algos.ilqg import pd_stance_controller
     from wnepo.envs.runtime_state import dm_env_of
+    from wnepo.experts.ilqg import pd_stance_controller
 
     x0 = env.reset()["state"].to(torch.float64)
     return pd_stance_controller(dm_env_of(env).physics.model.ptr, x0, HORIZON + 1, 3.0, 0.1, 0.1,

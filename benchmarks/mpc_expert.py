@@ -21,8 +21,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from wnepo.algos.mpc_expert import biped_expert, run_episode, settings_from_config
 from wnepo.envs import make_env
+from wnepo.experts.mpc import biped_expert, run_episode, settings_from_config
 
 CONF = Path(__file__).resolve().parents[1] / "conf" / "expert" / "mpc.yaml"
 QUICK = ["horizon=10", "iterations=1", "planner_substeps=10", "replan_every=2"]

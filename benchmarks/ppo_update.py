@@ -23,7 +23,7 @@ from pathlib import Path
 def build():
     from hydra import compose, initialize_config_module
 
-    from wnepo.train import build_algorithm
+    from wnepo.algos import build_algorithm
 
     overrides = ["algo=ppo", "+experiment=paper", "env=biped_mathworks", "logger.backend=none", "progress=false"]
     with initialize_config_module("wnepo.conf", version_base="1.3"):

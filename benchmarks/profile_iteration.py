@@ -37,7 +37,7 @@ def ppo_iteration(plain: bool, profiler: cProfile.Profile, quick: bool = False) 
     steps (``algo.steps_per_iteration`` = 4096; quick: 5), one update of 10 epochs; wall seconds."""
     import torch
 
-    from wnepo.train import build_algorithm
+    from wnepo.algos import build_algorithm
 
     cfg = _compose(["algo=ppo"], plain)
     algo = build_algorithm(cfg, Path(tempfile.mkdtemp()), None)

@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_module
 
-from wnepo.train import ConfigError, run_training
+from wnepo.errors import ConfigError
+from wnepo.train import run_training
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULT_KEYS = {"algo", "env", "seed", "episodes", "env_steps", "eval_fall_rate"} | {
@@ -182,7 +183,7 @@ def test_tensorboard_logger_writes_events(tmp_path):
 def test_the_paper_experiment_validates_for_each_of_the_seven_methods(algo):
     """+experiment=paper sets the network methods' learning rates and mini-batch for the whole sweep; algo=ilqg,
     which has no network, accepts and ignores them (its schema would refuse them as unknown keys otherwise)."""
-    from wnepo.train import validate_config
+    from wnepo.validation import validate_config
 
     with initialize_config_module("wnepo.conf", version_base="1.3"):
         cfg = compose("config", overrides=["+experiment=paper", f"algo={algo}"])

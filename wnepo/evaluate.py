@@ -91,7 +91,7 @@ def evaluate_run(run_dir: Path, *, trials: int | None = None, progress: bool = T
     """Re-evaluate a finished run from its saved config and final checkpoint (``wnepo-eval``)."""
     from omegaconf import OmegaConf
 
-    from wnepo.train import build_algorithm
+    from wnepo.algos import build_algorithm
 
     run_dir = Path(run_dir)
     config_path = run_dir / ".hydra" / "config.yaml"

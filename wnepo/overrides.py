@@ -3,7 +3,7 @@
 Hydra reports a bad override (an unknown option of a config group, a key that does not exist, a value it
 cannot parse) over several lines; :func:`preflight` composes the config from the same overrides first and,
 when that fails, prints one line naming the override and what is allowed, then exits with status 2. A config
-that composes is then checked by :func:`wnepo.train.validate_config` (types, ranges, names) the same way.
+that composes is then checked by :func:`wnepo.validation.validate_config` (types, ranges, names) the same way.
 With ``-m``, every value of a sweep is checked so (each sweep's values in turn, the others at their first);
 Hydra's own flags (``--cfg``, ``--help``...) go to Hydra unchecked, and each job still checks its config before
 it builds anything.
@@ -12,7 +12,7 @@ Example:
     >>> check_overrides(["algo=foo"])
     Traceback (most recent call last):
     ...
-    wnepo.train.ConfigError: algo=foo is unknown; valid: gps, gps_ppo, ilqg, ppo, random, we_gps, we_ppo, wnepo, zero
+    wnepo.errors.ConfigError: algo=foo is unknown; valid: gps, gps_ppo, ilqg, ppo, random, we_gps, we_ppo, wnepo, zero
 """
 
 from __future__ import annotations
@@ -27,12 +27,12 @@ def check_overrides(overrides: list[str]) -> DictConfig:
     """The job config composed from ``overrides``.
 
     Raises:
-        wnepo.train.ConfigError: one line naming the bad override and what is allowed.
+        wnepo.errors.ConfigError: one line naming the bad override and what is allowed.
     """
     from hydra.errors import HydraException, MissingConfigException, OverrideParseException
 
+    from wnepo.errors import ConfigError
     from wnepo.schema import compose_packaged
-    from wnepo.train import ConfigError
 
     try:
         return compose_packaged(list(overrides), return_hydra_config=True)
@@ -123,7 +123,7 @@ def sweep_checks(overrides: list[str]) -> list[list[str]] | None:
 
 
 def preflight(argv: list[str]) -> None:
-    """Check ``argv`` (``sys.argv[1:]``) as :func:`check_overrides` and :func:`wnepo.train.validate_config`
+    """Check ``argv`` (``sys.argv[1:]``) as :func:`check_overrides` and :func:`wnepo.validation.validate_config`
     do, every value of a sweep (``-m``) included; on a mistake print ``wnepo-train: <one line>`` to stderr and
     exit with status 2. Hydra's other flags (``--cfg``, ``--help``...) go to Hydra unchecked."""
     flags = [arg for arg in argv if arg.startswith("-")]
@@ -133,7 +133,8 @@ def preflight(argv: list[str]) -> None:
     jobs = sweep_checks(overrides) if flags else [overrides]
     if jobs is None:
         return
-    from wnepo.train import ConfigError, validate_config
+    from wnepo.errors import ConfigError
+    from wnepo.validation import validate_config
 
     for job in jobs:
         try:

@@ -17,9 +17,9 @@ import torch
 from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
-from wnepo.checkpoint.plain import tensordict_from_plain, tensordict_to_plain
 from wnepo.faults import FaultCounter
 from wnepo.metrics import EpisodeMetrics, episode_metrics
+from wnepo.plain import tensordict_from_plain, tensordict_to_plain
 
 CURVE_FIELDS = ("episode", "env_steps", "source", "return", "distance_m", "steps", "effort", "fell", "fault")
 

@@ -241,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.run_dir is not None:
             from omegaconf import OmegaConf
 
-            from wnepo.train import build_algorithm
+            from wnepo.algos import build_algorithm
 
             cfg = OmegaConf.load(args.run_dir / ".hydra" / "config.yaml")
             algo = build_algorithm(cfg, args.run_dir, recorder=None)

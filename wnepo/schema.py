@@ -7,9 +7,9 @@ the option's packaged defaults (a field per key, typed by its default value; nes
 dataclasses), so the YAML stays the one place where a key and its default are written, and a key that is
 not there, or a value of the wrong type, is refused. Keys that may be null although their default is not
 are listed in :data:`NULLABLE`. Ranges and cross-key rules are checked after the types, by
-:func:`wnepo.train.validate_config` and each method's ``validate_config``.
+:func:`wnepo.validation.validate_config` and each method's ``validate_config``.
 
-:func:`check_config` raises :class:`wnepo.train.ConfigError` with one line that names the key, the bad value
+:func:`check_config` raises :class:`wnepo.errors.ConfigError` with one line that names the key, the bad value
 and what is allowed.
 
 Example:
@@ -33,6 +33,8 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
+
+from wnepo.errors import ConfigError
 
 
 @dataclass
@@ -130,7 +132,7 @@ def check_config(cfg: DictConfig) -> None:
     """Check ``cfg`` against :class:`RunConfig` and the derived schemas of its options (module docstring).
 
     Raises:
-        wnepo.train.ConfigError: one line naming the key, the bad value and what is allowed.
+        wnepo.errors.ConfigError: one line naming the key, the bad value and what is allowed.
     """
     container = OmegaConf.to_container(cfg, resolve=True)
     run_level = {k: v for k, v in container.items() if k not in DERIVED_GROUPS}
@@ -234,8 +236,6 @@ def _dataclass_of(tp: Any, owner: type) -> type | None:
 
 
 def _error(message: str) -> Exception:
-    from wnepo.train import ConfigError
-
     return ConfigError(message)
 
 

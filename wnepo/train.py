@@ -23,8 +23,8 @@ by default, or ``multirun/DATE/TIME/ALGO_ENV_sSEED`` for a sweep):
   ``checkpoints/ckpt_NNNNNN.pt`` that ``resume`` continues from (:mod:`wnepo.checkpoint`); ``.hydra/``: the
   config.
 
-``wnepo-report`` (:mod:`wnepo.report`) reads these files; the column lists are also
-``wnepo.report.ITERATIONS_FIELDS`` and ``IMITATION_FIELDS``.
+``wnepo-report`` (:mod:`wnepo.report`) reads these files; their columns are :mod:`wnepo.runfiles`
+(``ITERATIONS_FIELDS``, ``IMITATION_FIELDS``, ...).
 """
 
 from __future__ import annotations
@@ -39,11 +39,12 @@ from pathlib import Path
 
 import hydra
 import torch
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf
 
-from wnepo.algos import RunContext, algorithm_class
+from wnepo.algos import build_algorithm
 from wnepo.checkpoint import Checkpointer, CheckpointError, RunInterrupted
 from wnepo.checkpoint.signals import StopRequest
+from wnepo.errors import ConfigError
 from wnepo.evaluate import MAX_EVAL_STEPS, evaluate_policy, write_trials_csv
 from wnepo.faults import RunFault
 from wnepo.metrics import summarize, time_to_walk_episode
@@ -57,99 +58,9 @@ from wnepo.render import (
     write_trace_csv,
     write_video,
 )
+from wnepo.validation import validate_config
 
 log = logging.getLogger(__name__)
-
-
-class ConfigError(ValueError):
-    """A bad config value, reported as one line before anything is simulated."""
-
-
-#: The methods that read the ``expert`` group (the others have no expert and refuse ``expert=mpc``).
-EXPERT_METHODS = ("ilqg", "gps", "we_gps", "gps_ppo", "wnepo")
-
-
-def validate_config(cfg: DictConfig) -> None:
-    """Checks that must pass before any env is built; each failure names the key and what is allowed."""
-    from wnepo.algos import algo_names
-    from wnepo.envs import ENV_NAMES
-    from wnepo.schema import check_config
-
-    check_targets(cfg)
-    if cfg.get("algo") is not None and cfg.algo.get("name") not in algo_names():
-        raise ConfigError(f"algo.name={cfg.algo.get('name')!r} is unknown; valid: {', '.join(algo_names())}")
-    check_config(cfg)
-    if cfg.env.name not in ENV_NAMES:
-        raise ConfigError(f"env.name={cfg.env.name!r} is unknown; valid: biped, biped_mathworks, or a "
-                          f"dm_control task such as walker-walk (all: {', '.join(ENV_NAMES)})")
-    if cfg.algo.name not in algo_names():
-        raise ConfigError(f"algo.name={cfg.algo.name!r} is unknown; valid: {', '.join(algo_names())}")
-    if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool):
-        raise ConfigError(f"seed={cfg.seed!r} must be an integer")
-    if not isinstance(cfg.budget.episodes, int) or cfg.budget.episodes <= 0:
-        raise ConfigError(f"budget.episodes={cfg.budget.episodes!r} must be an integer > 0")
-    if cfg.budget.env_steps is not None and (not isinstance(cfg.budget.env_steps, int)
-                                             or cfg.budget.env_steps <= 0):
-        raise ConfigError(f"budget.env_steps={cfg.budget.env_steps!r} must be an integer > 0 or null")
-    if not isinstance(cfg.eval.trials, int) or cfg.eval.trials <= 0:
-        raise ConfigError(f"eval.trials={cfg.eval.trials!r} must be an integer > 0")
-    if not isinstance(cfg.collector.frames_per_batch, int) or cfg.collector.frames_per_batch <= 0:
-        raise ConfigError(f"collector.frames_per_batch={cfg.collector.frames_per_batch!r} must be an integer > 0")
-    from wnepo.collectors.backends import validate_collector_config
-
-    validate_collector_config(cfg.collector)  # backend, num_workers, fast, ray
-    expert = (cfg.get("expert") or {}).get("name", "lqr")
-    if expert != "lqr" and cfg.algo.name not in EXPERT_METHODS:
-        raise ConfigError(f"expert={expert} is used by algo={','.join(EXPERT_METHODS)} only, not "
-                          f"algo={cfg.algo.name}: it has no expert")
-    if cfg.faults.max_consecutive < 1:
-        raise ConfigError(f"faults.max_consecutive={cfg.faults.max_consecutive!r} must be an integer >= 1")
-    if cfg.checkpoint.every < 0:
-        raise ConfigError(f"checkpoint.every={cfg.checkpoint.every!r} must be an integer >= 0 (0: only on a signal)")
-    if cfg.checkpoint.keep < 1:
-        raise ConfigError(f"checkpoint.keep={cfg.checkpoint.keep!r} must be an integer >= 1")
-    kill_at = cfg.debug.get("sigkill_at_episode")
-    if kill_at is not None and kill_at < 1:
-        raise ConfigError(f"debug.sigkill_at_episode={kill_at!r} must be an episode number >= 1 or null")
-    if cfg.device not in ("cpu", "cuda") and not str(cfg.device).startswith("cuda:"):
-        raise ConfigError(f"device={cfg.device!r} is unknown; valid: cpu, cuda, cuda:N")
-    if cfg.deterministic and int(cfg.collector.get("num_workers", 1)) != 1:
-        raise ConfigError(f"collector.num_workers={cfg.collector.num_workers} must be 1 with deterministic=true: "
-                          f"worker processes deliver their batches in a varying order")
-    if cfg.deterministic and cfg.algo.get("time_limit_s") is not None:
-        raise ConfigError(f"algo.time_limit_s={cfg.algo.time_limit_s} must be null with deterministic=true: a "
-                          f"wall-clock limit stops runs at varying points")
-    if cfg.logger.backend not in ("csv", "tensorboard", "wandb", "none"):
-        raise ConfigError(f"logger.backend={cfg.logger.backend!r} is unknown; valid: csv, tensorboard, wandb, none")
-    algorithm_class(cfg.algo.name).validate_config(cfg)
-    # Env options are checked by building the dm_control task once: that compiles the model but runs no step.
-    from wnepo.envs import make_env
-
-    try:
-        make_env(cfg.env.name, **(OmegaConf.to_container(cfg.env.options, resolve=True) or {})).close()
-    except (ValueError, TypeError) as err:
-        raise ConfigError(f"env.options: {err}") from err
-
-
-#: Packages whose classes a ``_target_`` in the job config may name. wnepo builds its objects itself and
-#: instantiates nothing from the config; a ``_target_`` elsewhere would be a class some other code could be
-#: made to import and call, so it is refused. (Hydra's own ``hydra.launcher._target_`` is not job config.)
-ALLOWED_TARGET_PACKAGES = ("wnepo.", "torchrl.")
-
-
-def check_targets(cfg: DictConfig, path: str = "") -> None:
-    """Refuse any ``_target_`` outside :data:`ALLOWED_TARGET_PACKAGES` in the job config."""
-    if isinstance(cfg, ListConfig):
-        for i, value in enumerate(cfg):
-            check_targets(value, f"{path}[{i}]")
-        return
-    for key, value in (cfg.items() if isinstance(cfg, DictConfig) else []):
-        where = f"{path}.{key}" if path else str(key)
-        if key == "_target_" and not str(value).startswith(ALLOWED_TARGET_PACKAGES):
-            raise ConfigError(f"{where}={value!r} is not allowed: a _target_ may only name a class of "
-                              f"{' or '.join(p.rstrip('.') for p in ALLOWED_TARGET_PACKAGES)}")
-        if isinstance(value, DictConfig | ListConfig):
-            check_targets(value, where)
 
 
 def make_logger(cfg: DictConfig, run_dir: Path):
@@ -163,12 +74,6 @@ def make_logger(cfg: DictConfig, run_dir: Path):
         kwargs = {"project": cfg.logger.get("project", "wnepo"), "offline": cfg.logger.get("offline", True),
                   "config": OmegaConf.to_container(cfg, resolve=True)}
     return get_logger(cfg.logger.backend, logger_name=str(run_dir / "logs"), experiment_name="train", **kwargs)
-
-
-def build_algorithm(cfg: DictConfig, run_dir: Path, recorder: EpisodeRecorder | None, logger=None):
-    """The algorithm named by ``cfg.algo.name`` with its run context."""
-    run = RunContext(cfg=cfg, run_dir=Path(run_dir), recorder=recorder, logger=logger)
-    return algorithm_class(cfg.algo.name)(cfg, run)
 
 
 def seed_everything(seed: int) -> None:

@@ -2,7 +2,7 @@
 # iLQG (§3.2.1-3.2.2, Algorithm 1 lines 3-10, Figure 4): `wnepo-train algo=ilqg [control.dynamics=mujoco]`.
 # Trajectory-centric: one time-varying linear-Gaussian controller, one dynamics fit and one GMM prior per fixed
 # initial condition. The method, the cost (l = -r of Eq. 26 on T+1 time points) and the fall rule are described
-# in wnepo/algos/ilqg.py; measurements in benchmarks/RESULTS.md, "iLQG on the biped".
+# in wnepo/algos/ilqg.py and wnepo/experts/ilqg.py; measurements in benchmarks/RESULTS.md, "iLQG on the biped".
 # This file is global-packaged so that the dynamics switch is `control.dynamics`, as the issue names it.
 algo:
   name: ilqg

@@ -1,4 +1,4 @@
-# The MPC expert: `wnepo-train algo=ilqg expert=mpc` (wnepo/control/mpc.py, wnepo/algos/mpc_expert.py).
+# The MPC expert: `wnepo-train algo=ilqg expert=mpc` (wnepo/control/mpc.py, wnepo/experts/mpc.py, wnepo/algos/mpc_expert.py).
 # Receding-horizon iLQG on the known MuJoCo model (planner_model below):
 # every `replan_every` control steps, `iterations` iLQR iterations over `horizon` steps warm-started from the
 # shifted plan; the executed laws (K_t, k_t, C_t = Q_uu^-1) are recorded per step. algo=ilqg then runs one MPC
@@ -12,7 +12,7 @@ run_suffix: _mpc         # run folders are ALGO_mpc_ENV_sSEED, apart from the lq
 episodes_per_condition: null  # expert episodes per condition in a run (null: no limit): ilqg, gps, we_gps end
                               # training, wnepo and gps_ppo switch to PPO ("expert budget")
 eval_trials: null        # algo=ilqg's evaluation trials (each one an MPC episode); null: eval.trials
-cache_dir: null          # a folder of computed expert episodes shared by runs (wnepo/algos/mpc_source.py): an
+cache_dir: null          # a folder of computed expert episodes shared by runs (wnepo/experts/mpc_source.py): an
                          # episode depends on the env's state before it, this group and the code, never on the
                          # policy, so runs of one seed reuse each other's; null: no cache
 horizon: 60              # H control steps (1.5 s) planned at each replan; the feasibility study's walking run: 60

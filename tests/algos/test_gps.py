@@ -13,10 +13,12 @@ from hydra import compose, initialize_config_module
 from wnepo.algos import RunContext, algorithm_class
 from wnepo.algos.gps import PhaseSwitch, buffer_sources, fits_imitation_budget
 from wnepo.buffers import SOURCE_CONTROLLER, SOURCE_POLICY, TRAJ_SOURCE_KEY
+from wnepo.errors import ConfigError
 from wnepo.gps.trainer import NonFinitePolicyError, buffer_contents
 from wnepo.recording import EpisodeRecorder
-from wnepo.report import ITERATIONS_FIELDS, PAPER_ORDER
-from wnepo.train import ConfigError, run_training
+from wnepo.report import PAPER_ORDER
+from wnepo.runfiles import ITERATIONS_FIELDS
+from wnepo.train import run_training
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

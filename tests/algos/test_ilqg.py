@@ -12,12 +12,13 @@ from tensordict import TensorDict
 
 from tests.control._systems import gen, random_controller, random_cost, random_dynamics
 from wnepo.algos import RunContext, algorithm_class
-from wnepo.algos.ilqg import ConditionLog, ConditionState, ILQGSettings, ILQGTrainer, pad_episodes
 from wnepo.control import DynamicsPriorGMM, LQRResult, fit_dynamics
 from wnepo.control.biped_cost import BipedCost, BipedShaping
 from wnepo.envs import make_env
-from wnepo.report import ITERATIONS_FIELDS
-from wnepo.train import ConfigError, run_training
+from wnepo.errors import ConfigError
+from wnepo.experts.ilqg import ConditionLog, ConditionState, ILQGSettings, ILQGTrainer, pad_episodes
+from wnepo.runfiles import ITERATIONS_FIELDS
+from wnepo.train import run_training
 
 TINY = ["progress=false", "video=false", "logger.backend=none", "eval.trials=2", "env.options.time_limit=1.0",
         "algo.num_conditions=2", "algo.samples_per_condition=2"]
@@ -184,7 +185,7 @@ def _entry():
 
 @pytest.mark.parametrize("realised_fraction,expected_change", [(0.5, 1.0), (1.0, 5.0), (-2.0, 1 / 6)])
 def test_step_multiplier_follows_the_predicted_to_realised_ratio(realised_fraction, expected_change):
-    from wnepo.algos.ilqg import _total_expected_cost
+    from wnepo.experts.ilqg import _total_expected_cost
 
     trainer, dyn, cost = _trainer_and_problem()
     state = trainer.conditions[0]
@@ -213,7 +214,7 @@ def test_an_unmet_kl_target_is_reported_with_eta_at_its_bound(monkeypatch):
         eta = torch.tensor(kwargs["max_eta"], dtype=torch.float64)
         return LQRResult(stuck, eta, kl, kl.expand(8), torch.tensor(False), 50)
 
-    monkeypatch.setattr("wnepo.algos.ilqg.lqr_step", unreachable)
+    monkeypatch.setattr("wnepo.experts.ilqg.lqr_step", unreachable)
     entry = _entry()
     trainer._update_condition(state, dyn, cost, entry)
     assert entry.eta_at_bound and entry.kl_met is False and entry.eta == trainer.settings.max_eta
@@ -228,7 +229,7 @@ def test_a_failed_update_keeps_the_controller_and_says_why(monkeypatch):
     def broken(*args, **kwargs):
         raise ValueError("LQR result K contains 3 non-finite value(s) (NaN or inf)")
 
-    monkeypatch.setattr("wnepo.algos.ilqg.lqr_step", broken)
+    monkeypatch.setattr("wnepo.experts.ilqg.lqr_step", broken)
     entry = _entry()
     trainer._update_condition(state, dyn, cost, entry)
     # a kept controller is neither an improvement nor convergence (Algorithm 1 line 10 must not fire on it)
@@ -242,7 +243,7 @@ def test_a_failed_fit_is_regularised_then_falls_back_and_is_logged(monkeypatch, 
     T = 8
     X = torch.randn(4, T, 3, generator=gen(3), dtype=torch.float64)
     U = torch.randn(4, T, 2, generator=gen(4), dtype=torch.float64)
-    from wnepo.algos.ilqg import Samples
+    from wnepo.experts.ilqg import Samples
 
     smp = Samples(X, U, torch.ones(4, T, dtype=torch.bool), torch.full((4,), T - 1), torch.zeros(4, dtype=bool),
                   torch.zeros(4), torch.zeros(4))
@@ -252,7 +253,7 @@ def test_a_failed_fit_is_regularised_then_falls_back_and_is_logged(monkeypatch, 
         regs.append(regularization)
         raise ValueError("fit_dynamics: cov(z, z) could not be made positive definite")
 
-    monkeypatch.setattr("wnepo.algos.ilqg.fit_dynamics", failing)
+    monkeypatch.setattr("wnepo.experts.ilqg.fit_dynamics", failing)
     notes = []
     assert trainer._fit(0, state, smp, notes) is None  # no earlier fit to fall back on
     assert regs == pytest.approx([1e-6, 1e-4, 1e-2]) and "no dynamics" in notes[-1]
@@ -265,7 +266,7 @@ def test_a_failed_fit_is_regularised_then_falls_back_and_is_logged(monkeypatch, 
 
 
 def test_config_checks_name_the_key():
-    from wnepo.train import validate_config
+    from wnepo.validation import validate_config
 
     for override, match in [
         ("control.dynamics=exact", "control.dynamics='exact' is unknown; valid: fitted, mujoco"),

@@ -13,10 +13,10 @@ from dm_control.rl import control
 from dm_control.suite import base
 from torchrl.envs import DMControlWrapper, DoubleToFloat, StepCounter, TransformedEnv
 
-from wnepo.algos.ilqg import ILQGSettings, ILQGTrainer, pad_episodes, pd_stance_controller
 from wnepo.control import QuadraticCost
 from wnepo.control.mujoco_dynamics import ControlStepModel
 from wnepo.envs.factory import tangent_state
+from wnepo.experts.ilqg import ILQGSettings, ILQGTrainer, pad_episodes, pd_stance_controller
 
 ARM_XML = """
 <mujoco model="two_link_arm">

@@ -10,9 +10,10 @@ from tensordict import TensorDict
 
 from wnepo.algos import RunContext, algorithm_class
 from wnepo.algos.ppo import PPOAlgorithm
+from wnepo.errors import ConfigError
 from wnepo.policies import LOG_PROB_KEY
 from wnepo.recording import EpisodeRecorder
-from wnepo.train import ConfigError, run_training
+from wnepo.train import run_training
 
 # Small networks and iterations keep these tests fast; the mechanics are the same at paper sizes.
 TINY = ["progress=false", "video=false", "logger.backend=none", "eval.trials=2", "env.options.time_limit=2.0",

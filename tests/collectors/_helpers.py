@@ -5,10 +5,10 @@ import copy
 import torch
 from tensordict.nn import InteractionType, TensorDictModule
 
-from wnepo.algos.ilqg import pd_stance_controller
 from wnepo.collectors.rollouts import _condition_task
 from wnepo.envs import make_env
 from wnepo.envs.runtime_state import capture_env_state, dm_env_of
+from wnepo.experts.ilqg import pd_stance_controller
 from wnepo.policies import GaussianActor
 
 

@@ -174,7 +174,7 @@ def test_local_envs_equal_worker_processes():
     ({"ray": {"num_gpus": -1}}, "collector.ray.num_gpus=-1 must be a number >= 0"),
 ])
 def test_collector_config_is_validated(block, message):
-    from wnepo.train import ConfigError
+    from wnepo.errors import ConfigError
 
     cfg = OmegaConf.create({"backend": "local", "num_workers": 1, "frames_per_batch": 10, "fast": True, **block})
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")) as err:

@@ -218,8 +218,8 @@ def test_bad_shapes_raise():
 
 
 def test_biped_episode_has_the_rollout_layout():
-    from wnepo.algos.mpc_expert import biped_expert, run_episode
     from wnepo.envs import make_env
+    from wnepo.experts.mpc import biped_expert, run_episode
 
     settings = MPCSettings(horizon=4, iterations=1, replan_every=2, planner_substeps=4, threads=1)
     expert = biped_expert("biped", settings, BipedShaping())
@@ -271,7 +271,8 @@ def test_algo_ilqg_expert_mpc_trains_evaluates_and_writes_results(tmp_path):
 
 
 def test_algo_ilqg_expert_mpc_rejects_bad_settings():
-    from wnepo.train import ConfigError, validate_config
+    from wnepo.errors import ConfigError
+    from wnepo.validation import validate_config
 
     with pytest.raises(ConfigError, match="expert: replan_every=4 must be <= horizon=3"):
         validate_config(_compose("expert.replan_every=4"))
@@ -331,7 +332,7 @@ def test_one_key_is_computed_by_one_process_at_a_time(tmp_path):
     import threading
     import time
 
-    from wnepo.algos.mpc_source import EpisodeCache
+    from wnepo.experts.mpc_source import EpisodeCache
 
     cache, events = EpisodeCache(tmp_path), []
 
@@ -358,7 +359,7 @@ def test_cache_keys_frame_their_values_so_distinct_values_never_collide():
     from hypothesis import given
     from hypothesis import strategies as st
 
-    from wnepo.algos.mpc_source import _hash_value
+    from wnepo.experts.mpc_source import _hash_value
 
     def key(value):
         h = hashlib.sha256()
@@ -379,12 +380,13 @@ def test_cache_keys_frame_their_values_so_distinct_values_never_collide():
 
 
 def test_the_code_hash_reads_every_file_and_function_an_episode_depends_on(monkeypatch):
-    import wnepo.algos.mpc_expert as mpc_expert
-    from wnepo.algos import mpc_source
+    import wnepo.experts.ilqg as ilqg_expert
+    from wnepo.experts import mpc_source
 
+    assert "experts/mpc.py" in mpc_source.CODE_FILES  # the episode loop, the expert's settings and its cost
     before = mpc_source.code_hash()
     assert before == mpc_source.code_hash()
-    monkeypatch.setattr(mpc_source, "CODE_OBJECTS", ("wnepo.algos.mpc_expert:run_episode",))
-    only_run_episode = mpc_source.code_hash()
-    monkeypatch.setattr(mpc_expert, "run_episode", mpc_expert.biped_expert)  # "edit" the episode loop
-    assert mpc_source.code_hash() != only_run_episode != before
+    monkeypatch.setattr(mpc_source, "CODE_FILES", mpc_source.CODE_FILES[1:])
+    without_planner = mpc_source.code_hash()
+    monkeypatch.setattr(ilqg_expert, "pd_stance_controller", ilqg_expert.pad_episodes)  # "edit" the initial law
+    assert mpc_source.code_hash() != without_planner != before

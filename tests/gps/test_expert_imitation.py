@@ -11,7 +11,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from wnepo.algos.mpc_source import controller_from_episode, expert_targets
+from wnepo.experts.mpc_source import controller_from_episode, expert_targets
 from wnepo.gps.expert_imitation import with_expert_keys
 
 #: A planner small enough for a test (3-step plans of 2 substeps) on 0.25 s episodes.
@@ -55,7 +55,7 @@ def test_expert_targets_are_the_recorded_law_at_the_recorded_state():
 
 
 def test_a_rounded_indefinite_covariance_becomes_positive_definite_with_its_large_directions_kept():
-    from wnepo.algos.mpc_source import COVARIANCE_FLOOR, expert_covariance
+    from wnepo.experts.mpc_source import COVARIANCE_FLOOR, expert_covariance
 
     q, _ = torch.linalg.qr(torch.randn(6, 6, generator=torch.Generator().manual_seed(1), dtype=torch.float64))
     evals = torch.tensor([1e-3, -1e-9, 1e-9, 0.5, 2.0, 10.0], dtype=torch.float64)

@@ -9,8 +9,9 @@ import sys
 import pytest
 from omegaconf import OmegaConf
 
+from wnepo.errors import ConfigError
 from wnepo.overrides import check_overrides
-from wnepo.train import ConfigError, validate_config
+from wnepo.validation import validate_config
 
 #: (overrides, words the message must contain: the key, the value, what is allowed)
 BAD = [

@@ -9,12 +9,14 @@ Example:
 from __future__ import annotations
 
 import importlib
+from pathlib import Path
 
 from wnepo.algos.base import Algorithm, EnvFactory, RunContext
 from wnepo.algos.baselines import ZeroPolicy
 
 #: ``algo.name`` -> ``"module:Class"``; classes are imported on first use, so that importing this package does
-#: not import every method (the guided methods' modules import the trajectory side from ``wnepo.algos.ilqg``).
+#: not import every method (the guided methods' modules import the trajectory side from
+#: ``wnepo.algos.ilqg``).
 ALGORITHMS: dict[str, str] = {
     "zero": "wnepo.algos.baselines:ZeroAlgorithm",
     "random": "wnepo.algos.baselines:RandomAlgorithm",
@@ -44,5 +46,12 @@ def algorithm_class(name: str) -> type[Algorithm]:
     return algorithm
 
 
+def build_algorithm(cfg, run_dir: Path, recorder=None, logger=None) -> Algorithm:
+    """The algorithm named by ``cfg.algo.name`` with its run context (``recorder``: the run's
+    :class:`~wnepo.recording.EpisodeRecorder`, None outside training; ``logger``: a TorchRL logger or None)."""
+    run = RunContext(cfg=cfg, run_dir=Path(run_dir), recorder=recorder, logger=logger)
+    return algorithm_class(cfg.algo.name)(cfg, run)
+
+
 __all__ = ["ALGORITHMS", "Algorithm", "EnvFactory", "RunContext", "ZeroPolicy", "algo_names",
-           "algorithm_class"]
+           "algorithm_class", "build_algorithm"]

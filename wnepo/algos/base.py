@@ -114,9 +114,9 @@ class Algorithm(ABC):
 
     @classmethod
     def validate_config(cls, cfg: DictConfig) -> None:
-        """Check this method's config keys before any env is built (called by :func:`wnepo.train.validate_config`).
+        """Check this method's config keys before any env is built (called by :func:`wnepo.validation.validate_config`).
 
-        Raise :class:`wnepo.train.ConfigError` with one line naming the key, its value and what is allowed.
+        Raise :class:`wnepo.errors.ConfigError` with one line naming the key, its value and what is allowed.
         The default checks nothing.
         """
         return None

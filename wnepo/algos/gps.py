@@ -35,20 +35,8 @@ from omegaconf import DictConfig
 from tensordict import TensorDictBase
 
 from wnepo.algos.base import Algorithm, RunContext, buffer_discount, buffer_discount_problem
-from wnepo.algos.ilqg import (
-    ILQG_FIELDS,
-    ControllerSetup,
-    IterationWriter,
-    _config_error,
-    _is_int,
-    _is_number,
-    controller_row,
-    open_log,
-    plot_fig4,
-    validate_ilqg_config,
-)
+from wnepo.algos.ilqg import ControllerSetup, _config_error, _is_int, _is_number, plot_fig4, validate_ilqg_config
 from wnepo.algos.mpc_expert import expert_name, validate_expert_config
-from wnepo.algos.mpc_source import MPCEpisodeSource
 from wnepo.algos.ppo import PPOAlgorithm, build_actor, validate_ppo_config
 from wnepo.algos.ppo_weighted import buffer_capacity_transitions
 from wnepo.buffers import (
@@ -60,7 +48,7 @@ from wnepo.buffers import (
     fifo_replay_buffer,
     weighted_replay_buffer,
 )
-from wnepo.checkpoint.plain import dataclasses_from_json, dataclasses_to_json
+from wnepo.experts.mpc_source import MPCEpisodeSource
 from wnepo.gps.badmm import NU_SCHEDULES, TARGET_FORMS
 from wnepo.gps.expert_imitation import ExpertImitationTrainer, with_expert_keys
 from wnepo.gps.trainer import (
@@ -71,19 +59,14 @@ from wnepo.gps.trainer import (
     buffer_contents,
     settings_from_config,
 )
-from wnepo.report import IMITATION_FIELDS
+from wnepo.plain import dataclasses_from_json, dataclasses_to_json
+from wnepo.recording import open_log
+from wnepo.runfiles import GPS_FIELDS, IMITATION_FIELDS, IterationWriter, controller_row
 
 log = logging.getLogger(__name__)
 
 #: ``results.json``'s switch entries of a run that never left the imitation phase.
 NO_SWITCH = {"switch_episode": None, "switch_reason": None, "switch_iteration": None}
-
-#: Columns of ``iterations.csv`` after ``ITERATIONS_FIELDS`` for the guided methods.
-GPS_FIELDS = ("phase", "policy_fall_rate", "policy_kl", "policy_std", "nu_mean", "lambda_norm", "imitation_rmse",
-              "imitation_epochs", "controller_cost_gap", "buffer_transitions", "buffer_controller_trajectories",
-              "buffer_policy_trajectories", "buffer_score_mean", "buffer_score_min", "buffer_score_max",
-              "imitation_s", *ILQG_FIELDS)
-
 
 def validate_badmm_config(cfg: DictConfig) -> None:
     """The checks of the BADMM keys (``algo.badmm``), the iLQG keys and the actor's, and the expert's

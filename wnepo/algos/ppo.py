@@ -35,6 +35,7 @@ from torchrl.objectives.value import GAE
 
 from wnepo.algos.base import Algorithm, RunContext
 from wnepo.checkpoint.collector_state import collector_state, restore_collector_state
+from wnepo.errors import ConfigError
 from wnepo.faults import FaultCounter
 from wnepo.policies import LOG_PROB_KEY, GaussianActor, ObservationNormalizer, make_critic
 
@@ -44,8 +45,6 @@ LOGGED_LOSS_KEYS = ("loss_objective", "loss_critic", "loss_entropy", "entropy", 
 
 
 def _config_error(message: str) -> Exception:
-    from wnepo.train import ConfigError
-
     return ConfigError(message)
 
 

@@ -11,7 +11,7 @@ run's append-only files, which a resumed run truncates back to, so that no episo
 Checkpoints are plain tensors and Python data, loaded with ``torch.load(weights_only=True)``: loading one never
 executes pickled code. A truncated or corrupted checkpoint is reported and the previous one is used.
 
-Modules: :mod:`~wnepo.checkpoint.store` (files), :mod:`~wnepo.checkpoint.plain` (objects to plain data),
+Modules: :mod:`~wnepo.checkpoint.store` (files), :mod:`~wnepo.plain` (objects to plain data),
 :mod:`~wnepo.checkpoint.rng` (random generators), :mod:`~wnepo.checkpoint.run_files` (append-only logs),
 :mod:`~wnepo.checkpoint.signals` (SIGTERM/SIGINT), :mod:`~wnepo.checkpoint.checkpointer` (the run's
 checkpointer).

@@ -14,8 +14,8 @@ uninterrupted one exactly).
 
 from __future__ import annotations
 
-from wnepo.checkpoint.plain import tensordict_from_plain, tensordict_to_plain
 from wnepo.envs.runtime_state import capture_env_state, restore_env_state
+from wnepo.plain import tensordict_from_plain, tensordict_to_plain
 
 
 def collector_state(collector) -> dict:

@@ -16,19 +16,7 @@ import random
 import numpy as np
 import torch
 
-
-def random_state_to_plain(state: tuple) -> dict:
-    """A NumPy ``RandomState.get_state()`` tuple as ``{"name", "keys": int64 (624,), "pos", "has_gauss",
-    "cached_gaussian"}`` (tensors and plain numbers)."""
-    name, keys, pos, has_gauss, cached = state
-    return {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
-            "has_gauss": int(has_gauss), "cached_gaussian": float(cached)}
-
-
-def random_state_from_plain(plain: dict) -> tuple:
-    """Inverse of :func:`random_state_to_plain`: the tuple ``RandomState.set_state`` takes."""
-    return (plain.get("name", "MT19937"), plain["keys"].numpy().astype(np.uint32), int(plain["pos"]),
-            int(plain["has_gauss"]), float(plain["cached_gaussian"]))
+from wnepo.plain import random_state_from_plain, random_state_to_plain
 
 
 def capture_rng() -> dict:
@@ -49,4 +37,4 @@ def restore_rng(state: dict) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-__all__ = ["capture_rng", "random_state_from_plain", "random_state_to_plain", "restore_rng"]
+__all__ = ["capture_rng", "restore_rng"]

@@ -18,13 +18,13 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from wnepo.errors import ConfigError
+
 #: Valid values of ``collector.backend``.
 BACKENDS = ("local", "process", "ray")
 
 
 def _config_error(message: str) -> Exception:
-    from wnepo.train import ConfigError
-
     return ConfigError(message)
 
 
@@ -33,7 +33,7 @@ def _get(cfg, key, default=None):
 
 
 def validate_collector_config(collector: DictConfig) -> None:
-    """One-line :class:`~wnepo.train.ConfigError` for a bad ``collector.*`` value."""
+    """One-line :class:`~wnepo.errors.ConfigError` for a bad ``collector.*`` value."""
     backend = _get(collector, "backend", "local")
     if backend not in BACKENDS:
         raise _config_error(f"collector.backend={backend!r} is unknown; valid: {', '.join(BACKENDS)}")

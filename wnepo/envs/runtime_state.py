@@ -40,7 +40,7 @@ import mujoco
 import numpy as np
 import torch
 
-from wnepo.checkpoint.rng import random_state_from_plain, random_state_to_plain
+from wnepo.plain import random_state_from_plain, random_state_to_plain
 
 #: Model fields a task may change at reset (the biped's contact parameters live in ``geom_solref``).
 MODEL_FIELDS = ("geom_solref", "geom_solimp", "geom_friction")

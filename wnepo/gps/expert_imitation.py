@@ -4,14 +4,14 @@ With ``expert=mpc`` the controllers of ``gps``, ``we_gps``, ``gps_ppo`` and ``wn
 iLQG expert of :mod:`wnepo.control.mpc` instead of the KL-constrained LQR iterations, and
 :class:`ExpertImitationTrainer` takes the place of :class:`~wnepo.gps.trainer.BADMMTrainer`. One iteration:
 
-1. **Expert episodes** — one MPC episode per condition (:class:`~wnepo.algos.mpc_source.MPCEpisodeSource`:
+1. **Expert episodes** — one MPC episode per condition (:class:`~wnepo.experts.mpc_source.MPCEpisodeSource`:
    the expert acts without noise by default, ``expert.action_noise=0``, so ``algo.samples_per_condition``
    does not apply; each reset draws new contact). Every step goes into the policy's buffer with its executed
    law's mean μ^p_t = K_t x_t + k_t clamped to the action box, i.e. the executed action up to float32
    rounding when the expert acts without noise (``"expert_mean"``, ``(dU,)``), and the precision C_t⁻¹
    (``"expert_precision"``, ``(dU, dU)``; C_t = Q̃_uu⁻¹ of the replan that produced the step, made positive
-   definite by :func:`~wnepo.algos.mpc_source.expert_covariance`), with ``("traj", "source") = 0``
-   (:func:`~wnepo.algos.mpc_source.expert_targets` says why the clamp).
+   definite by :func:`~wnepo.experts.mpc_source.expert_covariance`), with ``("traj", "source") = 0``
+   (:func:`~wnepo.experts.mpc_source.expert_targets` says why the clamp).
 2. **Policy step** — Eq. 25's precision-weighted regression of the network's mean on μ^p over every expert
    step in the buffer, then Σ^π by Eq. 24, as in BADMM (:func:`~wnepo.gps.trainer.fit_policy`).
 
@@ -47,10 +47,10 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
-from wnepo.algos.ilqg import ConditionLog, IterationLog
-from wnepo.algos.mpc_source import MPCEpisodeSource, expert_targets
 from wnepo.buffers import SOURCE_CONTROLLER, TRAJ_SOURCE_KEY
 from wnepo.envs.runtime_state import capture_env_state, restore_env_state
+from wnepo.experts.ilqg import ConditionLog, IterationLog
+from wnepo.experts.mpc_source import MPCEpisodeSource, expert_targets
 from wnepo.gps.badmm import gaussian_kl
 from wnepo.gps.trainer import (
     BUFFER_KEYS,

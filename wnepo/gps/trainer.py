@@ -1,6 +1,6 @@
 """One BADMM guided-policy-search iteration (Eq. 8-9, 13-16, 23-25): controllers, imitation and the duals.
 
-:class:`BADMMTrainer` couples the trajectory side (an :class:`~wnepo.algos.ilqg.ILQGTrainer` with one
+:class:`BADMMTrainer` couples the trajectory side (an :class:`~wnepo.experts.ilqg.ILQGTrainer` with one
 linear-Gaussian controller p_c per fixed initial condition c, acting on the simulator state ``"state"``) with a
 network policy π_θ (a :class:`~wnepo.policies.GaussianActor` on the 29-dim ``"observation"``) and a replay
 buffer that is the policy's training set. One iteration k:
@@ -45,10 +45,10 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from wnepo.algos.ilqg import IterationLog, Samples, _CaptureWarnings
 from wnepo.buffers import SOURCE_CONTROLLER, TRAJ_SOURCE_KEY
 from wnepo.control import PolicyTerm
 from wnepo.envs.runtime_state import capture_env_state, restore_env_state
+from wnepo.experts.ilqg import CaptureWarnings, IterationLog, Samples
 from wnepo.faults import FaultCounter, RunFault
 from wnepo.gps.badmm import dual_step, gaussian_kl, policy_covariance, policy_targets, update_nu
 from wnepo.gps.imitation import train_policy_mean
@@ -118,7 +118,7 @@ class BADMMSettings:
 
 @dataclass
 class GPSIterationLog:
-    """One BADMM iteration: the controller side's :class:`~wnepo.algos.ilqg.IterationLog` and the policy side.
+    """One BADMM iteration: the controller side's :class:`~wnepo.experts.ilqg.IterationLog` and the policy side.
 
     Attributes:
         controllers: the controllers' log (per condition: samples, fit, LQR step).
@@ -256,7 +256,7 @@ class BADMMTrainer:
 
     Args:
         settings: :class:`BADMMSettings`.
-        controllers: the :class:`~wnepo.algos.ilqg.ILQGTrainer` (its conditions' controllers are updated in
+        controllers: the :class:`~wnepo.experts.ilqg.ILQGTrainer` (its conditions' controllers are updated in
             place; its ``inner_updates`` LQR steps make one controller step).
         envs: one training env per condition, pinned to it.
         actor: the policy; its std head is set by Eq. 24 after each policy step.
@@ -397,7 +397,7 @@ class BADMMTrainer:
             mean = self._policy_mean(obs)
             mean = torch.where(smp.mask[..., None], mean, torch.zeros_like(mean))
             prior = None
-            with _CaptureWarnings(notes):
+            with CaptureWarnings(notes):
                 try:
                     if self.settings.policy_prior:
                         self.priors[c] = self.priors[c].update(smp.X, mean, smp.mask)

@@ -44,16 +44,14 @@ log = logging.getLogger(__name__)
 
 #: Keys of ``cfg.expert`` that say how much of the expert a run uses, not what an episode is.
 RUN_KEYS = ("cache_dir", "episodes_per_condition", "eval_trials", "run_suffix")
-#: The code an MPC episode depends on: whole modules (relative to the ``wnepo`` package) and, of the modules
-#: that also hold the methods around the expert, the functions that build and run it. Their text is part of
+#: The code an MPC episode depends on: whole modules (relative to the ``wnepo`` package) and, of a module
+#: that holds more than the expert needs, the functions it uses. Their text is part of
 #: every key, so that editing the planner, its cost, the env or the episode loop invalidates the cache while
 #: editing a method does not.
-CODE_FILES = ("control/mpc.py", "control/biped_cost.py", "envs/factory.py", "envs/faults.py",
+CODE_FILES = ("control/mpc.py", "control/biped_cost.py", "experts/mpc.py", "envs/factory.py", "envs/faults.py",
               "envs/registration.py", "envs/runtime_state.py", "envs/biped/domain.py", "envs/biped/model.py",
               "envs/biped/physics.py", "envs/biped/reset.py", "envs/biped/task.py")
-CODE_OBJECTS = ("wnepo.algos.mpc_expert:biped_expert", "wnepo.algos.mpc_expert:pd_law",
-                "wnepo.algos.mpc_expert:run_episode", "wnepo.algos.mpc_expert:EpisodeReport",
-                "wnepo.algos.mpc_expert:settings_from_config", "wnepo.algos.ilqg:pd_stance_controller")
+CODE_OBJECTS = ("wnepo.experts.ilqg:pd_stance_controller",)
 #: The libraries whose versions are part of every key.
 LIBRARIES = ("mujoco", "dm_control", "numpy", "torch", "torchrl")
 
@@ -180,7 +178,7 @@ class MPCEpisodeSource:
     """
 
     def __init__(self, cfg: DictConfig, run):
-        from wnepo.algos.mpc_expert import biped_expert, settings_from_config
+        from wnepo.experts.mpc import biped_expert, settings_from_config
 
         self.cfg = cfg
         self.settings, self.shaping, init = settings_from_config(cfg.expert)
@@ -222,10 +220,10 @@ class MPCEpisodeSource:
         """Condition ``condition``'s next expert episode: ``(episode, report, from_cache)``.
 
         ``episode`` has ``env.rollout``'s layout (``[L]``) plus ``expert_K (L, dU, dX)``, ``expert_k (L, dU)``,
-        ``expert_cov (L, dU, dU)``; ``report`` is its :class:`~wnepo.algos.mpc_expert.EpisodeReport` (the
+        ``expert_cov (L, dU, dU)``; ``report`` is its :class:`~wnepo.experts.mpc.EpisodeReport` (the
         compute time is the one measured when it was computed).
         """
-        from wnepo.algos.mpc_expert import run_episode
+        from wnepo.experts.mpc import run_episode
 
         if not self.budget_left(condition):
             raise RuntimeError(f"condition {condition} has run its expert.episodes_per_condition={self.limit} "
@@ -257,7 +255,7 @@ class MPCEpisodeSource:
     def _read_entry(entry: dict):
         """``(episode, report)`` of a cache entry, or None (logged) when it does not parse; nothing is changed
         before it has parsed."""
-        from wnepo.algos.mpc_expert import EpisodeReport
+        from wnepo.experts.mpc import EpisodeReport
 
         try:
             episode = TensorDict.from_dict(entry["episode"], batch_size=[int(entry["steps"])])

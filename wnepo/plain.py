@@ -1,4 +1,5 @@
-"""Objects of a run to plain data that ``torch.load(weights_only=True)`` reads back, and back again.
+"""Objects of a run (tensordicts, dataclasses, NumPy random states) to plain data that
+``torch.load(weights_only=True)`` reads back, and back again.
 
 Example:
     >>> import torch
@@ -17,6 +18,8 @@ import types
 import typing
 from typing import Any
 
+import numpy as np
+import torch
 from tensordict import TensorDict, TensorDictBase
 
 
@@ -57,4 +60,21 @@ def _build(tp: Any, value: Any) -> Any:
     return value
 
 
-__all__ = ["dataclasses_from_json", "dataclasses_to_json", "tensordict_from_plain", "tensordict_to_plain"]
+
+
+def random_state_to_plain(state: tuple) -> dict:
+    """A NumPy ``RandomState.get_state()`` tuple as ``{"name", "keys": int64 (624,), "pos", "has_gauss",
+    "cached_gaussian"}`` (tensors and plain numbers)."""
+    name, keys, pos, has_gauss, cached = state
+    return {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+            "has_gauss": int(has_gauss), "cached_gaussian": float(cached)}
+
+
+def random_state_from_plain(plain: dict) -> tuple:
+    """Inverse of :func:`random_state_to_plain`: the tuple ``RandomState.set_state`` takes."""
+    return (plain.get("name", "MT19937"), plain["keys"].numpy().astype(np.uint32), int(plain["pos"]),
+            int(plain["has_gauss"]), float(plain["cached_gaussian"]))
+
+
+__all__ = ["dataclasses_from_json", "dataclasses_to_json", "random_state_from_plain", "random_state_to_plain",
+           "tensordict_from_plain", "tensordict_to_plain"]
