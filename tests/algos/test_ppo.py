@@ -155,6 +155,32 @@ def test_truncated_importance_weights_cap_the_behaviour_ratio(tmp_path):
     assert out["clip_fraction"].item() == 0.0
 
 
+def test_proximal_weights_clip_around_the_iterations_start_policy_and_ignore_the_behaviour(tmp_path):
+    algo, behaviour, batch = _behaviour_and_current(tmp_path, "algo.importance_weights=proximal")
+    data = algo._prepare(batch)
+    algo.refresh_proximal_policy()  # π_prox = the current policy, which differs from the behaviour
+    proximal = algo._proximal_log_prob(data)
+    with torch.no_grad():
+        current = algo.actor.get_dist(data.select("observation")).log_prob(data["action"])
+    torch.testing.assert_close(proximal, current)
+    assert (proximal - data[LOG_PROB_KEY]).abs().max() > 0.05, "the test needs policies that differ"
+
+    with torch.no_grad():  # move π_θ away from π_prox: the hand-computed surrogate uses π_θ / π_prox only
+        for p in algo.actor.parameters():
+            p.add_(0.02 * torch.randn_like(p))
+        moved = algo.actor.get_dist(data.select("observation")).log_prob(data["action"])
+    data.set(LOG_PROB_KEY, proximal)
+    advantage = torch.linspace(-1, 1, data.shape[0]).unsqueeze(-1)
+    data.set("advantage", advantage)
+    data.set("value_target", torch.zeros_like(advantage))
+    ratio = (moved - proximal).exp()
+    eps = float(algo.cfg.algo.clip_epsilon)
+    surrogate = torch.minimum(ratio * advantage.squeeze(-1), ratio.clamp(1 - eps, 1 + eps) * advantage.squeeze(-1))
+    with torch.no_grad():
+        out = algo.loss(data)
+    assert out["loss_objective"].item() == pytest.approx(-surrogate.mean().item(), rel=1e-5, abs=1e-7)
+
+
 def test_we_ppo_advantages_are_recomputed_per_sequence_and_never_cross_slices(tmp_path):
     algo = build("we_ppo", tmp_path)
     algo._observe(rollout_batch(algo, steps=300))

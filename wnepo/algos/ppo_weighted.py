@@ -27,6 +27,13 @@ Choices, since the buffer's data are off-policy (older, high-scoring trajectorie
   (ρ̄ = 1 by default, IMPALA's truncation level). Without it (``ratio``, the default), a step whose ratio
   to its old behaviour already lies outside ``[1 - ε, 1 + ε]`` contributes no gradient in the clipped
   direction, which limits how much stale data can move the policy.
+* **Proximal ratio** (``algo.importance_weights=proximal``): every sampled step is treated as if the policy
+  at the start of the iteration, π_prox, had collected it: the clipped ratio is ``π_θ / π_prox`` and no
+  behaviour correction weights the surrogate (the loss's stored log-probability is replaced by π_prox's
+  before each gradient step). This is what a PPO implementation that recomputes the "old" log-probability
+  at update time does with replayed data; stale high-scoring steps then pull the policy towards their actions
+  by their GAE advantage, up to the trust region, instead of being clipped away. A reading of §3.3, not in
+  TorchRL's objective, measured in RESULTS.md ("Walking", WE-PPO readings).
 * **On-policy share** (``algo.on_policy_fraction``, 0 by default, the paper's reading: every mini-batch from
   D): that fraction of each mini-batch's sequences is cut from the iteration's own fresh steps (contiguous
   ``slice_len`` pieces of the collected time axis, each piece's last step marked truncated as the slice
@@ -56,7 +63,7 @@ from wnepo.policies import LOG_PROB_KEY
 STORED_KEYS = ("observation", "action", LOG_PROB_KEY, ("next", "observation"), ("next", "reward"),
                ("next", "done"), ("next", "terminated"), ("next", "truncated"), ("collector", "traj_ids"))
 
-IMPORTANCE_WEIGHTS = ("ratio", "truncated")
+IMPORTANCE_WEIGHTS = ("ratio", "truncated", "proximal")
 
 
 def buffer_capacity_transitions(buffer_cfg: DictConfig, max_trajectory_length: int | None = None) -> int:
@@ -114,6 +121,7 @@ class WEPPOAlgorithm(PPOAlgorithm):
 
     Attributes:
         buffer: the replay buffer (a ``TensorDictReplayBuffer`` from :mod:`wnepo.buffers`).
+        importance_weights: ``ratio``, ``truncated`` or ``proximal`` (module docstring).
         truncated: whether the truncated importance weights (decoupled clip) are on.
     """
 
@@ -127,9 +135,11 @@ class WEPPOAlgorithm(PPOAlgorithm):
                  f"algo.mini_batch_size={cfg.algo.mini_batch_size} is larger than the buffer can ever hold ({held} "
                  f"transitions of episodes of at most {step_limit} steps)")
         self.buffer = self._make_buffer(step_limit)
-        self.truncated = cfg.algo.importance_weights == "truncated"
-        if self.truncated:
-            self.loss = self._make_loss(delay_actor=True, max_importance_ratio=float(cfg.algo.max_importance_ratio))
+        self.importance_weights = str(cfg.algo.importance_weights)
+        self.truncated = self.importance_weights == "truncated"
+        if self.importance_weights != "ratio":  # both other readings clip around the proximal policy
+            cap = float(cfg.algo.max_importance_ratio) if self.truncated else None
+            self.loss = self._make_loss(delay_actor=True, max_importance_ratio=cap)
             # The proximal policy is refreshed by refresh_proximal_policy, not by a TorchRL target updater:
             # mark it handled so the loss does not warn at every call.
             for key in getattr(self.loss, "_has_update_associated", {}):
@@ -170,7 +180,7 @@ class WEPPOAlgorithm(PPOAlgorithm):
         if len(self.buffer) < mini_batch:
             return
         self._anneal_learning_rates()
-        if self.truncated:
+        if self.importance_weights != "ratio":
             self.refresh_proximal_policy()
         slice_len = int(self.cfg.buffer.slice_len)
         steps = int(self.cfg.algo.epochs) * max(data.numel() // mini_batch, 1)
@@ -192,7 +202,10 @@ class WEPPOAlgorithm(PPOAlgorithm):
             sequences = parts[0] if len(parts) == 1 else torch.cat(parts, dim=0)
             self._estimate_advantage(sequences)
             flat = sequences.reshape(-1)
-            out = self._step(flat[flat.get(MASK_KEY)])
+            flat = flat[flat.get(MASK_KEY)]
+            if self.importance_weights == "proximal":
+                flat.set(LOG_PROB_KEY, self._proximal_log_prob(flat))
+            out = self._step(flat)
             if out is None:
                 continue
             for key in LOGGED_LOSS_KEYS:
@@ -231,8 +244,16 @@ class WEPPOAlgorithm(PPOAlgorithm):
         super().load_state_dict(state)
         if "buffer" in state:
             self.buffer.load_state_dict(state["buffer"])
-        if self.truncated:
+        if self.importance_weights != "ratio":
             self.refresh_proximal_policy()
+
+    @torch.no_grad()
+    def _proximal_log_prob(self, data: TensorDictBase) -> torch.Tensor:
+        """log π_prox(u|x) ``(N,)`` of ``data``'s actions under the policy of the start of the iteration."""
+        actor = self.loss.actor_network
+        with self.loss.target_actor_network_params.to_module(actor):
+            dist = actor.get_dist(data)
+        return dist.log_prob(data.get("action")).reshape(data.get(LOG_PROB_KEY).shape)
 
     @torch.no_grad()
     def refresh_proximal_policy(self) -> None:
