@@ -15,7 +15,7 @@ EXPERT_METHODS = ("ilqg", "gps", "we_gps", "gps_ppo", "wnepo")
 
 def validate_config(cfg: DictConfig) -> None:
     """Checks that must pass before any env is built; each failure names the key and what is allowed."""
-    from wnepo.algos import algo_names, algorithm_class
+    from wnepo.algos import algo_names, algorithm_for
     from wnepo.envs import ENV_NAMES
     from wnepo.schema import check_config
 
@@ -65,7 +65,7 @@ def validate_config(cfg: DictConfig) -> None:
                           f"wall-clock limit stops runs at varying points")
     if cfg.logger.backend not in ("csv", "tensorboard", "wandb", "none"):
         raise ConfigError(f"logger.backend={cfg.logger.backend!r} is unknown; valid: csv, tensorboard, wandb, none")
-    algorithm_class(cfg.algo.name).validate_config(cfg)
+    algorithm_for(cfg).validate_config(cfg)
     # Env options are checked by building the dm_control task once: that compiles the model but runs no step.
     from wnepo.envs import make_env
 

@@ -105,7 +105,7 @@ def test_one_iteration_imitates_sets_eq24_sigma_and_moves_the_duals(tmp_path):
     lam_before = trainer.lambda_k.clone()
     second = trainer.step()
     assert second is not None and not torch.equal(trainer.lambda_k, lam_before)
-    assert len(algo.guidance.setup.trainer.conditions) == 2 and trainer.iteration == 2
+    assert len(algo.guidance.expert.setup.trainer.conditions) == 2 and trainer.iteration == 2
 
 
 def test_a_non_finite_policy_stops_with_the_iteration_and_observation(tmp_path):

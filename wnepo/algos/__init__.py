@@ -46,12 +46,18 @@ def algorithm_class(name: str) -> type[Algorithm]:
     return algorithm
 
 
+def algorithm_for(cfg) -> type[Algorithm]:
+    """The class that runs ``cfg``: the one registered under ``cfg.algo.name``, or the one its
+    :meth:`~wnepo.algos.base.Algorithm.for_config` picks for the config."""
+    return algorithm_class(cfg.algo.name).for_config(cfg)
+
+
 def build_algorithm(cfg, run_dir: Path, recorder=None, logger=None) -> Algorithm:
-    """The algorithm named by ``cfg.algo.name`` with its run context (``recorder``: the run's
+    """The algorithm that runs ``cfg`` (:func:`algorithm_for`) with its run context (``recorder``: the run's
     :class:`~wnepo.recording.EpisodeRecorder`, None outside training; ``logger``: a TorchRL logger or None)."""
     run = RunContext(cfg=cfg, run_dir=Path(run_dir), recorder=recorder, logger=logger)
-    return algorithm_class(cfg.algo.name)(cfg, run)
+    return algorithm_for(cfg)(cfg, run)
 
 
 __all__ = ["ALGORITHMS", "Algorithm", "EnvFactory", "RunContext", "ZeroPolicy", "algo_names",
-           "algorithm_class", "build_algorithm"]
+           "algorithm_class", "algorithm_for", "build_algorithm"]

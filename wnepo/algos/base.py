@@ -28,6 +28,12 @@ def buffer_discount_problem(cfg: DictConfig) -> str | None:
     return f"buffer.gamma={gamma!r} must be a discount in [0, 1] or null (the method's algo.gamma)"
 
 
+def expert_name(cfg: DictConfig) -> str:
+    """``cfg.expert.name`` (``"lqr"`` when the config has no expert group)."""
+    expert = cfg.get("expert")
+    return "lqr" if expert is None else str(expert.get("name", "lqr"))
+
+
 def buffer_discount(cfg: DictConfig) -> float:
     """γ of the weighted buffer's R(τ) (Eq. 6): ``buffer.gamma``, or where that is null the method's own
     ``algo.gamma`` (PPO-type methods), else 0.99.
@@ -111,6 +117,12 @@ class Algorithm(ABC):
     def __init__(self, cfg: DictConfig, run: RunContext):
         self.cfg = cfg
         self.run = run
+
+    @classmethod
+    def for_config(cls, cfg: DictConfig) -> type[Algorithm]:
+        """The class that runs ``cfg``: this one, unless the method's config picks another (``algo=ilqg
+        expert=mpc`` runs the MPC expert). :func:`wnepo.algos.algorithm_for` asks this once per run."""
+        return cls
 
     @classmethod
     def validate_config(cls, cfg: DictConfig) -> None:

@@ -34,9 +34,10 @@ import torch
 from omegaconf import DictConfig
 from tensordict import TensorDictBase
 
-from wnepo.algos.base import Algorithm, RunContext, buffer_discount, buffer_discount_problem
-from wnepo.algos.ilqg import ControllerSetup, _config_error, _is_int, _is_number, plot_fig4, validate_ilqg_config
-from wnepo.algos.mpc_expert import expert_name, validate_expert_config
+from wnepo.algos.base import Algorithm, RunContext, buffer_discount, buffer_discount_problem, expert_name
+from wnepo.algos.experts import Expert, make_expert
+from wnepo.algos.ilqg import _config_error, _is_int, _is_number, plot_fig4, validate_ilqg_config
+from wnepo.algos.mpc_expert import validate_expert_config
 from wnepo.algos.ppo import PPOAlgorithm, build_actor, validate_ppo_config
 from wnepo.algos.ppo_weighted import buffer_capacity_transitions
 from wnepo.buffers import (
@@ -48,12 +49,9 @@ from wnepo.buffers import (
     fifo_replay_buffer,
     weighted_replay_buffer,
 )
-from wnepo.experts.mpc_source import MPCEpisodeSource
 from wnepo.gps.badmm import NU_SCHEDULES, TARGET_FORMS
-from wnepo.gps.expert_imitation import ExpertImitationTrainer, with_expert_keys
 from wnepo.gps.trainer import (
     BUFFER_KEYS,
-    BADMMTrainer,
     GPSIterationLog,
     NonFinitePolicyError,
     buffer_contents,
@@ -214,51 +212,37 @@ class Guidance:
                  algorithm=None):
         self.cfg, self.run = cfg, run
         self.algorithm = algorithm
-        self.expert = expert_name(cfg)
+        self.expert: Expert = make_expert(cfg, run)
+        self.num_conditions, env_extra, self.horizon = self.expert.num_conditions, self.expert.env_extra, \
+            self.expert.horizon
         a = cfg.algo
         use_norm = bool(a.obs_norm.enabled) if a.get("obs_norm") is not None else False
-        if self.expert == "mpc":
-            self.setup = None
-            source = MPCEpisodeSource(cfg, run)
-            self.num_conditions, env_extra, self.horizon = source.num_conditions, source.env_extra, source.horizon
-        else:
-            self.setup = ControllerSetup.from_config(cfg, run)
-            self.num_conditions, env_extra = self.setup.num_conditions, self.setup.env_extra
-            self.horizon = self.setup.horizon
         policy_envs = None
         if a.badmm.evaluate_policy:
             policy_envs = [run.make_env(seed_offset=2001 + i, condition=i, **env_extra)
                            for i in range(self.num_conditions)]
         self.owns_buffer = buffer is None
         self.buffer = buffer if buffer is not None else _policy_buffer(cfg, self.horizon, weighted)
-        common = {"policy_envs": policy_envs, "normalizer": normalizer if use_norm else None, "seed": int(cfg.seed),
-                  "max_consecutive_faults": run.max_consecutive_faults}
-        if self.expert == "mpc":
-            self.trainer = ExpertImitationTrainer(settings_from_config(a), source, actor, self.buffer, **common)
-        else:
-            self.trainer = BADMMTrainer(settings_from_config(a), self.setup.trainer, self.setup.envs, actor,
-                                        self.buffer, deterministic_envs=self.setup.deterministic_envs, **common)
+        self.trainer = self.expert.make_trainer(
+            settings_from_config(a), actor, self.buffer, policy_envs=policy_envs,
+            normalizer=normalizer if use_norm else None, seed=int(cfg.seed),
+            max_consecutive_faults=run.max_consecutive_faults)
         self.history: list[GPSIterationLog] = []
         self._writer: IterationWriter | None = None
         self._imitation_file = None
         self.switch: dict[str, Any] = {}
 
     def expert_budget_left(self) -> bool:
-        """False once the MPC expert has run ``expert.episodes_per_condition`` episodes per condition (always
-        True for the LQR expert)."""
-        return self.expert != "mpc" or self.trainer.budget_left()
+        """False once the expert's own budget is spent (the MPC expert's ``expert.episodes_per_condition``)."""
+        return self.expert.budget_left()
 
     def policy_steps(self, steps: TensorDictBase) -> TensorDictBase:
         """The keys of ``steps`` (``[N]``, the policy's) that go into the shared buffer D."""
-        steps = steps.select(*BUFFER_KEYS, strict=False)
-        if self.expert == "mpc":
-            steps = with_expert_keys(steps, int(steps.get("action").shape[-1]))
-        return steps
+        return self.expert.policy_steps(steps.select(*BUFFER_KEYS, strict=False))
 
     @property
     def episodes_per_iteration(self) -> int:
-        per_condition = 1 if self.expert == "mpc" else int(self.cfg.algo.samples_per_condition)
-        return self.num_conditions * per_condition
+        return self.expert.episodes_per_iteration
 
     def imitation_budget_left(self) -> bool:
         """Whether one more imitation iteration fits in ``algo.max_imitation_fraction`` of the budget (episodes
@@ -348,14 +332,11 @@ class Guidance:
             self._writer = None
         if self.history:
             run_dir = Path(self.run.run_dir)
-            expert = "MPC expert" if self.expert == "mpc" else f"{self.cfg.control.dynamics} dynamics"
-            title = f"{self.cfg.algo.name} ({expert}), seed {self.cfg.seed}"
+            title = f"{self.cfg.algo.name} ({self.expert.label}), seed {self.cfg.seed}"
             plot_fig4([e.controllers for e in self.history], run_dir / "fig4.png", title=title,
                       policy=[(e.policy_return, e.policy_distance_m) for e in self.history])
             plot_imitation(self.history, run_dir / "fig5.png", title=title)
-        self.run.summary.update({"gps_iterations": len(self.history), **self.switch})
-        if self.expert == "mpc":
-            self.run.summary.update(self.trainer.source.summary())
+        self.run.summary.update({"gps_iterations": len(self.history), **self.switch, **self.expert.summary()})
 
     def _write(self, entry: GPSIterationLog, phase: str) -> None:
         if self._writer is None:
@@ -386,8 +367,7 @@ class Guidance:
         it is the method's own (WNEPO's D is saved by WE-PPO)."""
         state = {"badmm": self.trainer.state_dict(), "guidance.history": dataclasses_to_json(self.history),
                  "guidance.switch": json.dumps(self.switch)}
-        if self.setup is not None:  # the MPC expert's envs are in its trainer's state
-            state["guidance.runtime"] = self.setup.runtime_state_dict()
+        state.update(self.expert.state_dict())
         if self.owns_buffer:
             state["guidance.buffer"] = self.buffer.state_dict()
         return state
@@ -395,8 +375,7 @@ class Guidance:
     def load_state_dict(self, state: dict) -> None:
         self.trainer.load_state_dict(state["badmm"])
         if "guidance.history" in state:  # a checkpoint of a run, not only of a trained policy
-            if self.setup is not None:
-                self.setup.load_runtime_state_dict(state["guidance.runtime"])
+            self.expert.load_state_dict(state)
             self.history = dataclasses_from_json(GPSIterationLog, state["guidance.history"])
             self.switch = json.loads(state["guidance.switch"])
         if "guidance.buffer" in state:

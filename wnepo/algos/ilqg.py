@@ -14,6 +14,7 @@ and ``fig4.png`` (controller return and distance per iteration).
 
 from __future__ import annotations
 
+import importlib
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from wnepo.algos.base import Algorithm, RunContext
+from wnepo.algos.base import Algorithm, RunContext, expert_name
 from wnepo.collectors.backends import rollout_options
 from wnepo.control.biped_cost import BipedCost, BipedShaping
 from wnepo.control.mujoco_dynamics import ControlStepModel
@@ -35,6 +36,9 @@ from wnepo.plain import dataclasses_from_json, dataclasses_to_json
 from wnepo.runfiles import ILQG_FIELDS, IterationWriter, controller_row
 
 log = logging.getLogger(__name__)
+
+#: ``cfg.expert.name`` -> the method that runs ``algo=ilqg`` with that expert (the default ``lqr`` is this module's).
+EXPERT_ALGORITHMS = {"mpc": "wnepo.algos.mpc_expert:MPCExpertAlgorithm"}
 
 
 # ---------------------------------------------------------------------------------------------- the app's method
@@ -244,14 +248,17 @@ class ILQGAlgorithm(Algorithm):
     name = "ilqg"
 
     @classmethod
-    def validate_config(cls, cfg: DictConfig) -> None:
-        if _mpc_expert(cfg) is not None:
-            return _mpc_expert(cfg).validate_config(cfg)
-        validate_ilqg_config(cfg)
+    def for_config(cls, cfg: DictConfig) -> type[Algorithm]:
+        """``expert=mpc``: the receding-horizon MPC expert runs instead (:data:`EXPERT_ALGORITHMS`)."""
+        target = EXPERT_ALGORITHMS.get(expert_name(cfg))
+        if target is None:
+            return cls
+        module, name = target.split(":")
+        return getattr(importlib.import_module(module), name)
 
-    def __new__(cls, cfg: DictConfig, run: RunContext):
-        # `expert=mpc`: the receding-horizon iLQG expert runs instead (wnepo/algos/mpc_expert.py)
-        return _mpc_expert(cfg)(cfg, run) if cls is ILQGAlgorithm and _mpc_expert(cfg) else super().__new__(cls)
+    @classmethod
+    def validate_config(cls, cfg: DictConfig) -> None:
+        validate_ilqg_config(cfg)
 
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
@@ -319,15 +326,6 @@ class ILQGAlgorithm(Algorithm):
             self.setup.load_runtime_state_dict(state["runtime"])
         if "history" in state:
             self.history = dataclasses_from_json(IterationLog, state["history"])
-
-
-def _mpc_expert(cfg: DictConfig):
-    """The MPC expert's algorithm class when ``cfg.expert.name == "mpc"``, else None."""
-    if cfg.get("expert") is None or cfg.expert.get("name", "lqr") != "mpc":
-        return None
-    from wnepo.algos.mpc_expert import MPCExpertAlgorithm
-
-    return MPCExpertAlgorithm
 
 
 def plot_fig4(history: Sequence[IterationLog], path: Path, title: str = "",

@@ -35,12 +35,6 @@ from wnepo.runfiles import ITERATIONS_FIELDS, MPC_FIELDS, IterationWriter
 
 log = logging.getLogger(__name__)
 
-def expert_name(cfg: DictConfig) -> str:
-    """``cfg.expert.name`` (``"lqr"`` when the config has no expert group)."""
-    expert = cfg.get("expert")
-    return "lqr" if expert is None else str(expert.get("name", "lqr"))
-
-
 def validate_expert_config(cfg: DictConfig) -> None:
     """The checks of ``expert=mpc`` shared by every method that uses it; one line per failure."""
     from wnepo.envs.factory import BIPED_ENVS

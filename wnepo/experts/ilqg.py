@@ -626,12 +626,36 @@ class ILQGTrainer:
         episodes = self.collect(envs, record, stop)
         if episodes is None:
             return None
-        timing = {"rollout_s": time.perf_counter() - start, "fit_s": 0.0, "lqr_s": 0.0}
+        entry, _ = self.iterate(episodes, time.perf_counter() - start, deterministic_envs)
+        return entry
+
+    def iterate(
+        self,
+        episodes: Sequence[Sequence[TensorDictBase]],
+        rollout_s: float,
+        deterministic_envs: Sequence[Any] | None = None,
+        policy_terms: Callable[[list[Samples]], list[PolicyTerm | None] | None] | None = None,
+    ) -> tuple[IterationLog, list[Samples]]:
+        """The update of one iteration on its episodes (``episodes[i]``: condition i's): the samples, the fits
+        and J controller updates; the iteration counter advances.
+
+        Args:
+            episodes: each condition's rollouts of the iteration, as :meth:`collect` returns them.
+            rollout_s: the wall time they took (logged).
+            deterministic_envs: one env per condition for the noise-free rollouts of the logs, or None.
+            policy_terms: called with the padded samples before the updates; the policy's terms of Eq. 15, one
+                per condition (None: no policy term), that the LQR steps include (guided policy search).
+
+        Returns:
+            The iteration's log and the samples the update used.
+        """
+        timing = {"rollout_s": rollout_s, "fit_s": 0.0, "lqr_s": 0.0}
         samples, logs = self.summarise(episodes, deterministic_envs)
-        self.update(samples, logs, timing)
-        it = IterationLog(self.iteration, logs, **timing)
+        terms = policy_terms(samples) if policy_terms is not None else None
+        self.update(samples, logs, timing, terms)
+        entry = IterationLog(self.iteration, logs, **timing)
         self.iteration += 1
-        return it
+        return entry, samples
 
     def summarise(
         self, episodes: Sequence[Sequence[TensorDictBase]], deterministic_envs: Sequence[Any] | None = None

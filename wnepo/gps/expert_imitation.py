@@ -82,8 +82,9 @@ def with_expert_keys(steps: TensorDictBase, dU: int) -> TensorDictBase:
 
 
 class ExpertImitationTrainer:
-    """Imitation of the MPC expert; see the module docstring. The interface of
-    :class:`~wnepo.gps.trainer.BADMMTrainer` that :class:`~wnepo.algos.gps.Guidance` uses.
+    """Imitation of the MPC expert; see the module docstring. The trainer interface of
+    :class:`~wnepo.gps.trainer.BADMMTrainer` (``step``, ``iteration``, ``state_dict``) that the guided methods
+    use through :class:`~wnepo.algos.experts.MPCExpertGuide`.
 
     Args:
         settings: :class:`~wnepo.gps.trainer.BADMMSettings` (the regression's epochs, batch, learning rate,
@@ -111,10 +112,6 @@ class ExpertImitationTrainer:
         self.imitated = False
         self.iteration = 0
         self._episodes = 0
-
-    def budget_left(self) -> bool:
-        """Whether every condition may run another expert episode (``expert.episodes_per_condition``)."""
-        return self.source.budget_left()
 
     def _store(self, episode: TensorDictBase) -> TensorDictBase:
         steps = episode.shape[0]

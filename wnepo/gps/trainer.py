@@ -363,17 +363,18 @@ class BADMMTrainer:
         episodes = self.collect(record, stop)
         if episodes is None:
             return None
-        timing = {"rollout_s": time.perf_counter() - start, "fit_s": 0.0, "lqr_s": 0.0}
-        samples, logs = self.controllers.summarise(episodes, self.deterministic_envs)
+        rollout_s = time.perf_counter() - start
         observations = [_episode_observations(eps, self.controllers.points) for eps in episodes]
         notes: list[str] = []
-        if self.imitated and not imitate:
-            self.policy_cov = policy_covariance_at(
-                self.actor, torch.cat([o[smp.mask] for o, smp in zip(observations, samples, strict=True)]))
-        terms = self.policy_terms(samples, observations, notes) if self.imitated else None
-        self.controllers.update(samples, logs, timing, terms)
-        entry = GPSIterationLog(IterationLog(self.controllers.iteration, logs, **timing), notes=notes)
-        self.controllers.iteration += 1
+
+        def terms(samples: list[Samples]) -> list[PolicyTerm | None] | None:
+            if self.imitated and not imitate:  # PPO has trained the std head since the last Eq. 24
+                self.policy_cov = policy_covariance_at(
+                    self.actor, torch.cat([o[smp.mask] for o, smp in zip(observations, samples, strict=True)]))
+            return self.policy_terms(samples, observations, notes) if self.imitated else None
+
+        controllers, samples = self.controllers.iterate(episodes, rollout_s, self.deterministic_envs, terms)
+        entry = GPSIterationLog(controllers, notes=notes)
         if imitate:
             start = time.perf_counter()
             if self.normalizer is not None:

@@ -1,0 +1,153 @@
+"""The expert a guided method imitates, chosen once by ``cfg.expert.name``: the interface
+:class:`~wnepo.algos.gps.Guidance` holds, and its two implementations.
+
+* ``lqr`` (:class:`LQRExpert`, the paper's): the time-varying linear-Gaussian controllers of
+  :mod:`wnepo.experts.ilqg`, improved by KL-constrained LQR with the policy's BADMM terms
+  (:class:`~wnepo.gps.trainer.BADMMTrainer`); ``algo.samples_per_condition`` rollouts per condition and
+  iteration.
+* ``mpc`` (:class:`MPCExpertGuide`): one MPC episode per condition and iteration from
+  :class:`~wnepo.experts.mpc_source.MPCEpisodeSource`, imitated by Eq. 25 with the per-step targets the
+  episode carries (:class:`~wnepo.gps.expert_imitation.ExpertImitationTrainer`); ``expert.episodes_per_condition``
+  bounds how many.
+
+A third expert is one more class with the attributes and methods of :class:`Expert` and one entry in
+:data:`EXPERTS`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+from omegaconf import DictConfig
+from tensordict import TensorDictBase
+
+from wnepo.algos.base import RunContext, expert_name
+from wnepo.algos.ilqg import ControllerSetup
+from wnepo.experts.mpc_source import MPCEpisodeSource
+from wnepo.gps.expert_imitation import ExpertImitationTrainer, with_expert_keys
+from wnepo.gps.trainer import BADMMSettings, BADMMTrainer
+
+
+class Expert(Protocol):
+    """What a guided method needs of its expert.
+
+    Attributes:
+        name: ``cfg.expert.name``.
+        label: how figures name it (e.g. ``"fitted dynamics"``, ``"MPC expert"``).
+        num_conditions: fixed initial conditions (the biped's ``condition=i``).
+        env_extra: the extra ``make_env`` options every condition's env needs.
+        horizon: T, control steps per episode.
+        episodes_per_iteration: expert episodes one iteration records.
+        trainer: after :meth:`make_trainer`, the imitation trainer: ``step(record, stop, imitate=) ->
+            GPSIterationLog | None``, ``iteration``, ``state_dict()``, ``load_state_dict()``.
+    """
+
+    name: str
+    label: str
+    num_conditions: int
+    env_extra: dict
+    horizon: int
+    episodes_per_iteration: int
+    trainer: Any
+
+    def make_trainer(self, settings: BADMMSettings, actor, buffer, **common) -> Any:
+        """Builds (and keeps) the trainer that imitates this expert with ``actor`` on ``buffer``."""
+
+    def budget_left(self) -> bool:
+        """Whether the expert can run another iteration (its own budget, not the run's)."""
+
+    def policy_steps(self, steps: TensorDictBase) -> TensorDictBase:
+        """``steps`` (the policy's, ``[N]``) with the keys this expert's steps carry in the shared buffer."""
+
+    def summary(self) -> dict:
+        """What ``results.json`` records of the expert."""
+
+    def state_dict(self) -> dict:
+        """The checkpointed state beside the trainer's (``"badmm"``)."""
+
+    def load_state_dict(self, state: dict) -> None:
+        """Inverse of :meth:`state_dict` (a checkpoint of a whole run)."""
+
+
+class LQRExpert:
+    """``expert=lqr``: the linear-Gaussian controllers and BADMM (see the module docstring)."""
+
+    name = "lqr"
+
+    def __init__(self, cfg: DictConfig, run: RunContext):
+        self.setup = ControllerSetup.from_config(cfg, run)
+        self.label = f"{cfg.control.dynamics} dynamics"
+        self.num_conditions, self.env_extra = self.setup.num_conditions, self.setup.env_extra
+        self.horizon = self.setup.horizon
+        self.episodes_per_iteration = self.num_conditions * int(cfg.algo.samples_per_condition)
+        self.trainer: BADMMTrainer | None = None
+
+    def make_trainer(self, settings: BADMMSettings, actor, buffer, **common) -> BADMMTrainer:
+        self.trainer = BADMMTrainer(settings, self.setup.trainer, self.setup.envs, actor, buffer,
+                                    deterministic_envs=self.setup.deterministic_envs, **common)
+        return self.trainer
+
+    def budget_left(self) -> bool:
+        return True
+
+    def policy_steps(self, steps: TensorDictBase) -> TensorDictBase:
+        return steps
+
+    def summary(self) -> dict:
+        return {}
+
+    def state_dict(self) -> dict:
+        return {"guidance.runtime": self.setup.runtime_state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.setup.load_runtime_state_dict(state["guidance.runtime"])
+
+
+class MPCExpertGuide:
+    """``expert=mpc``: MPC episodes imitated by Eq. 25 (see the module docstring); the source's envs are in the
+    trainer's state."""
+
+    name = "mpc"
+    label = "MPC expert"
+
+    def __init__(self, cfg: DictConfig, run: RunContext):
+        self.source = MPCEpisodeSource(cfg, run)
+        self.num_conditions, self.env_extra = self.source.num_conditions, self.source.env_extra
+        self.horizon = self.source.horizon
+        self.episodes_per_iteration = self.num_conditions
+        self.trainer: ExpertImitationTrainer | None = None
+
+    def make_trainer(self, settings: BADMMSettings, actor, buffer, **common) -> ExpertImitationTrainer:
+        self.trainer = ExpertImitationTrainer(settings, self.source, actor, buffer, **common)
+        return self.trainer
+
+    def budget_left(self) -> bool:
+        return self.source.budget_left()
+
+    def policy_steps(self, steps: TensorDictBase) -> TensorDictBase:
+        return with_expert_keys(steps, int(steps.get("action").shape[-1]))
+
+    def summary(self) -> dict:
+        return self.source.summary()
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        pass
+
+
+#: ``cfg.expert.name`` -> the expert class.
+EXPERTS: dict[str, type] = {"lqr": LQRExpert, "mpc": MPCExpertGuide}
+
+
+def make_expert(cfg: DictConfig, run: RunContext) -> Expert:
+    """The expert named by ``cfg.expert.name`` (``lqr`` without an expert group)."""
+    name = expert_name(cfg)
+    try:
+        return EXPERTS[name](cfg, run)
+    except KeyError:
+        raise ValueError(f"expert.name={name!r} is unknown; valid: {', '.join(EXPERTS)}") from None
+
+
+__all__ = ["EXPERTS", "Expert", "LQRExpert", "MPCExpertGuide", "make_expert"]
