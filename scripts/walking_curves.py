@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wnepo.report import moving_mean, read_csv_rows
+from wnepo.reporting import moving_mean, read_csv_rows
 
 TAIL_EPISODES = 250
 

@@ -35,7 +35,7 @@ def run_cli(*args, cwd, timeout=600):
 def check_sweep_and_report(sweep_dir, cwd):
     runs = sorted(p.name for p in sweep_dir.iterdir() if (p / "results.json").is_file())
     assert runs == ["random_biped_s0", "zero_biped_s0"]
-    proc = run_cli("wnepo.report", str(sweep_dir), cwd=cwd)
+    proc = run_cli("wnepo.reporting", str(sweep_dir), cwd=cwd)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = sweep_dir / "report"
     with (report / "table3.csv").open(newline="") as f:

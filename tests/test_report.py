@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from wnepo import report
-from wnepo.report import convergence_episode, count_touchdowns, main, walk_touchdowns
+from wnepo.reporting import convergence_episode, count_touchdowns, main, moving_mean, walk_touchdowns
+from wnepo.reporting.figures import _pyplot
 
 FIGURES = ("fig4.png", "fig5.png", "fig6.png", "fig7.png", "fig8.png")
 
@@ -123,7 +123,7 @@ def test_convergence_ignores_scale_and_sign(returns, scale, negate):
     conv = convergence_episode(episodes, transformed)
     if reference.tolerance > 1e-6:  # far from rounding at the band's edge
         edges = [abs(abs(s - reference.final) - reference.tolerance) for s in
-                 report.moving_mean(returns, reference.window)]
+                 moving_mean(returns, reference.window)]
         if min(edges) > 1e-6 * max(1.0, reference.tolerance):
             assert conv.episode == reference.episode
 
@@ -365,13 +365,13 @@ def test_identical_curves_are_drawn_apart_and_labelled(tmp_path, monkeypatch):
                  iterations=iterations)
     make_run(tmp_path, "ppo_biped_s0", algo="ppo", seed=0, distance=1.0, returns=[r + 1 for r in returns])
     drawn = []
-    real_plot = report._pyplot().Axes.plot
+    real_plot = _pyplot().Axes.plot
 
     def recording_plot(ax, *args, **kwargs):
         drawn.append((kwargs.get("label"), args[2] if len(args) > 2 else "-", kwargs.get("marker")))
         return real_plot(ax, *args, **kwargs)
 
-    monkeypatch.setattr(report._pyplot().Axes, "plot", recording_plot)
+    monkeypatch.setattr(_pyplot().Axes, "plot", recording_plot)
     assert main([str(tmp_path)]) == 0
     fig8 = [d for d in drawn if d[0] and "(n=1)" in d[0] and "controllers" not in d[0]]
     labels = [d[0] for d in fig8]

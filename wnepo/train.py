@@ -23,7 +23,7 @@ by default, or ``multirun/DATE/TIME/ALGO_ENV_sSEED`` for a sweep):
   ``checkpoints/ckpt_NNNNNN.pt`` that ``resume`` continues from (:mod:`wnepo.checkpoint`); ``.hydra/``: the
   config.
 
-``wnepo-report`` (:mod:`wnepo.report`) reads these files; their columns are :mod:`wnepo.runfiles`
+``wnepo-report`` (:mod:`wnepo.reporting`) reads these files; their columns are :mod:`wnepo.runfiles`
 (``ITERATIONS_FIELDS``, ``IMITATION_FIELDS``, ...).
 """
 
@@ -48,7 +48,6 @@ from wnepo.errors import ConfigError
 from wnepo.evaluate import MAX_EVAL_STEPS, evaluate_policy, write_trials_csv
 from wnepo.faults import RunFault
 from wnepo.metrics import summarize, time_to_walk_episode
-from wnepo.plots import plot_learning_curve
 from wnepo.recording import EpisodeRecorder
 from wnepo.render import (
     configure_gl,
@@ -58,6 +57,7 @@ from wnepo.render import (
     write_trace_csv,
     write_video,
 )
+from wnepo.reporting.figures import plot_learning_curve
 from wnepo.validation import validate_config
 
 log = logging.getLogger(__name__)

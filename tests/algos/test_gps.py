@@ -16,7 +16,7 @@ from wnepo.buffers import SOURCE_CONTROLLER, SOURCE_POLICY, TRAJ_SOURCE_KEY
 from wnepo.errors import ConfigError
 from wnepo.gps.trainer import NonFinitePolicyError, buffer_contents
 from wnepo.recording import EpisodeRecorder
-from wnepo.report import PAPER_ORDER
+from wnepo.reporting import PAPER_ORDER
 from wnepo.runfiles import ITERATIONS_FIELDS
 from wnepo.train import run_training
 

@@ -1,0 +1,274 @@
+"""Every figure of the project is drawn here: the report's Figures 4-8 (mean ± std over seeds), the learning
+curve of one run (``curve.png``) and :func:`save_figure`, through which every figure is written."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+
+from wnepo.reporting.measures import SMOOTHING_FRACTION, moving_mean, number, smoothing_window
+from wnepo.reporting.methods import label
+from wnepo.reporting.runs import Run
+from wnepo.reporting.stats import MethodSummary
+
+matplotlib.use("Agg")  # figures are files, never windows
+
+#: Joint order of ``torque_0..5`` in ``walk.csv`` (the biped's actuators).
+JOINTS = ("right ankle", "right knee", "right hip", "left ankle", "left knee", "left hip")
+#: Figure 6's layout as the paper's: left leg in the left column, right leg in the right, hip/knee/ankle downwards.
+FIG6_LAYOUT = ((5, 2), (4, 1), (3, 0))
+
+
+def _pyplot():
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path: Path) -> Path:
+    """Lay out, write (110 dpi) and close ``fig``; every figure of the project goes through here."""
+    path = Path(path)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _pyplot().close(fig)
+    return path
+
+
+def _colors(methods: list[str]) -> dict[str, tuple]:
+    """A colour per method; a method's other-expert variants (``gps+mpc``) share its colour (and are drawn
+    with :func:`_variant_marker`)."""
+    cmap = _pyplot().get_cmap("tab10")
+    bases = list(dict.fromkeys(m.partition("+")[0] for m in methods))
+    return {m: cmap(bases.index(m.partition("+")[0]) % 10) for m in methods}
+
+
+def _variant_line(method: str) -> str:
+    """The line that sets a method's other-expert variant apart from it (dotted)."""
+    return ":" if "+" in method else "-"
+
+
+def _variant_marker(method: str, default: str | None = None) -> str | None:
+    """The marker that sets a method's other-expert variant apart from it in a figure (squares)."""
+    return "s" if "+" in method else default
+
+
+def _placeholder(path: Path, title: str, message: str) -> str:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 3))
+    ax.set_axis_off()
+    ax.set_title(title)
+    ax.text(0.5, 0.5, message, ha="center", va="center", wrap=True)
+    save_figure(fig, path)
+    return f"no data: {message}"
+
+
+def _band(ax, x, curves: list[np.ndarray], color, text: str, linestyle: str = "-", marker: str | None = None) -> None:
+    """Mean line and ±std band over the curves (NaN where a curve has no value) on a shared x."""
+    import warnings
+
+    stack = np.vstack(curves)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: mean NaN, nothing drawn there
+        mean = np.nanmean(stack, axis=0)
+        std = np.nanstd(stack, axis=0, ddof=1) if len(curves) > 1 else None
+    drawn = ax.__dict__.setdefault("_wnepo_curves", [])  # what this axes shows so far: (x, mean, label)
+    twin = next((name for xs, ys, name in drawn
+                 if xs.shape == np.shape(x) and np.allclose(xs, x) and np.allclose(ys, mean, equal_nan=True)), None)
+    drawn.append((np.asarray(x, dtype=float), mean, text))
+    if twin is not None:  # an identical curve would hide under the first: dashed, hollow markers, and say so
+        linestyle, marker, text = "--", marker or "o", f"{text} (identical to {twin})"
+    ax.plot(x, mean, linestyle, color=color, lw=1.6, label=text, marker=marker, ms=3,
+            markerfacecolor="none" if twin is not None else None, markevery=max(1, len(mean) // 25))
+    if std is not None:
+        std = np.where(np.isfinite(std), std, 0.0)
+        ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+
+
+def plot_fig8(methods: list[MethodSummary], path: Path) -> str:
+    """Return against episodes: per method the smoothed return of each seed on a common episode grid (the span
+    every seed covers), mean line and ±std band."""
+    plt = _pyplot()
+    colors = _colors([m.algo for m in methods])
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    for m in methods:
+        smoothed = [(r.episodes[r.convergence.window - 1:], moving_mean(r.returns, r.convergence.window))
+                    for r in m.runs]
+        lo, hi = max(int(e[0]) for e, _ in smoothed), min(int(e[-1]) for e, _ in smoothed)
+        if lo > hi:
+            lo, hi = min(int(e[0]) for e, _ in smoothed), max(int(e[-1]) for e, _ in smoothed)
+        grid = np.linspace(lo, hi, min(hi - lo + 1, 2000))
+        curves = [np.interp(grid, e, s, left=np.nan, right=np.nan) for e, s in smoothed]
+        _band(ax, grid, curves, colors[m.algo], f"{label(m.algo)} (n={len(m.runs)})",
+              _variant_line(m.algo), _variant_marker(m.algo) if len(grid) < 50 else None)
+    ax.set_xlabel("training episodes (every interaction, controller rollouts included)")
+    ax.set_ylabel(f"return (moving mean over {SMOOTHING_FRACTION:.0%} of episodes)")
+    ax.set_title("Figure 8: return during training, mean ± std over seeds")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    save_figure(fig, path)
+    return "written"
+
+
+def _by_key(rows: list[dict], key: str, value: str) -> dict[float, float]:
+    out = {}
+    for row in rows:
+        x, y = number(row.get(key)), number(row.get(value))
+        if math.isfinite(x) and math.isfinite(y):
+            out[x] = y
+    return out
+
+
+def plot_fig4(methods: list[MethodSummary], path: Path) -> str:
+    """Controller return per iteration (solid; the policy's dashed where recorded), mean ± std over seeds."""
+    with_iterations = [m for m in methods if any(r.iterations for r in m.runs)]
+    if not with_iterations:
+        return _placeholder(path, "Figure 4: controller return per iteration",
+                            "no run wrote iterations.csv (only methods with controllers do)")
+    plt = _pyplot()
+    colors = _colors([m.algo for m in methods])
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    drawn = False
+    for m in with_iterations:
+        for column, style, suffix in (("controller_return", "-", "controllers"), ("policy_return", "--", "policy")):
+            per_run = [_by_key(r.iterations, "iteration", column) for r in m.runs if r.iterations]
+            per_run = [c for c in per_run if c]
+            if not per_run:
+                continue
+            grid = np.array(sorted(set().union(*per_run)))
+            curves = [np.array([c.get(x, np.nan) for x in grid]) for c in per_run]
+            _band(ax, grid, curves, colors[m.algo], f"{label(m.algo)} {suffix} (n={len(per_run)})", style,
+                  _variant_marker(m.algo, "o"))
+            drawn = True
+    if not drawn:
+        plt.close(fig)
+        return _placeholder(path, "Figure 4: controller return per iteration",
+                            "iterations.csv holds no controller_return values")
+    ax.set_xlabel("iteration k")
+    ax.xaxis.set_major_locator(_pyplot().MaxNLocator(integer=True))
+    ax.set_ylabel("average return")
+    ax.set_title("Figure 4: controller return per iteration, mean ± std over seeds")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    save_figure(fig, path)
+    return "written"
+
+
+def plot_fig5(methods: list[MethodSummary], path: Path, iteration: int | None = None) -> str:
+    """Imitation RMSE per epoch at one iteration (default: each run's last), mean ± std over seeds."""
+    which = "the last iteration" if iteration is None else f"iteration {iteration}"
+    with_imitation = [m for m in methods if any(r.imitation for r in m.runs)]
+    if not with_imitation:
+        return _placeholder(path, "Figure 5: imitation RMSE per epoch",
+                            "no run wrote imitation.csv (only methods that imitate controllers do)")
+    plt = _pyplot()
+    colors = _colors([m.algo for m in methods])
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    drawn = False
+    for m in with_imitation:
+        per_run = []
+        for run in m.runs:
+            rows = run.imitation or []
+            iterations = {i for i in (number(r["iteration"]) for r in rows) if math.isfinite(i)}
+            chosen = iteration if iteration is not None else (max(iterations) if iterations else None)
+            curve = _by_key([r for r in rows if number(r["iteration"]) == chosen], "epoch", "rmse")
+            if curve:
+                per_run.append(curve)
+        if not per_run:
+            continue
+        grid = np.array(sorted(set().union(*per_run)))
+        _band(ax, grid, [np.array([c.get(x, np.nan) for x in grid]) for c in per_run], colors[m.algo],
+              f"{label(m.algo)} (n={len(per_run)})", _variant_line(m.algo), _variant_marker(m.algo, "o"))
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return _placeholder(path, "Figure 5: imitation RMSE per epoch", f"imitation.csv has no rows at {which}")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("RMSE (policy vs controller actions)")
+    ax.set_title(f"Figure 5: imitation RMSE at {which}, mean ± std over seeds")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    save_figure(fig, path)
+    return "written"
+
+
+def _walk_series(walk: list[dict], column: str) -> np.ndarray:
+    return np.array([number(r.get(column)) for r in walk])
+
+
+def plot_fig6(best: Run | None, path: Path) -> str:
+    """The six joint torques over the best run's walk: left leg left column, right leg right; hip, knee, ankle
+    from top to bottom."""
+    title = "Figure 6: joint torques over one walk"
+    if best is None:
+        return _placeholder(path, title, "no valid run has a walk.csv")
+    if not {f"torque_{i}" for i in range(len(JOINTS))} <= set(best.walk[0]):
+        return _placeholder(path, title, f"{best.name}/walk.csv has no torque_0..5 columns")
+    plt = _pyplot()
+    t = _walk_series(best.walk, "t")
+    fig, axes = plt.subplots(3, 2, figsize=(9, 6.5), sharex=True)
+    for row, joints in enumerate(FIG6_LAYOUT):
+        for col, joint in enumerate(joints):
+            ax = axes[row][col]
+            ax.plot(t, _walk_series(best.walk, f"torque_{joint}"), lw=1.2)
+            ax.set_title(JOINTS[joint], fontsize="medium")
+            ax.set_ylabel("torque (N·m)")
+            ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.suptitle(f"{title}: {label(best.algo)} seed {best.seed}, "
+                 f"{best.results['eval_distance_m_mean']:.2f} m (best run)")
+    save_figure(fig, path)
+    return f"written from {best.name}/walk.csv"
+
+
+def plot_fig7(best: Run | None, path: Path) -> str:
+    """Lateral offset y, centre-of-mass height z and forward speed vx over the best run's walk."""
+    title = "Figure 7: the robot's state over one walk"
+    if best is None:
+        return _placeholder(path, title, "no valid run has a walk.csv")
+    plt = _pyplot()
+    t = _walk_series(best.walk, "t")
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    for ax, (column, text) in zip(axes, (("y", "lateral offset y (m)"), ("z", "CoM height z (m)"),
+                                         ("vx", "forward speed vx (m/s)")), strict=True):
+        ax.plot(t, _walk_series(best.walk, column), lw=1.2)
+        ax.set_ylabel(text)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    axes[0].set_title(f"{title}: {label(best.algo)} seed {best.seed} (best run)")
+    save_figure(fig, path)
+    return f"written from {best.name}/walk.csv"
+
+
+def plot_learning_curve(rows: list[dict], path: Path, title: str = "") -> Path:
+    """Return, distance walked and episode length per training episode of one run, with the report's moving
+    mean (:func:`~wnepo.reporting.measures.smoothing_window` episodes, full windows only).
+
+    Args:
+        rows: ``curve.csv`` rows (``episode``, ``return``, ``distance_m``, ``steps``, ``source``).
+        path: where the PNG goes.
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7.5), sharex=True)
+    episodes = [int(r["episode"]) for r in rows]
+    window = smoothing_window(len(rows))
+    for ax, key, text in zip(axes, ("return", "distance_m", "steps"), ("return", "distance (m)", "steps"),
+                             strict=True):
+        values = [float(r[key]) for r in rows]
+        for source in sorted({r["source"] for r in rows}):
+            xs = [e for e, r in zip(episodes, rows, strict=True) if r["source"] == source]
+            ys = [v for v, r in zip(values, rows, strict=True) if r["source"] == source]
+            ax.plot(xs, ys, ".", alpha=0.35, label=source)
+        if values:
+            ax.plot(episodes[window - 1:], moving_mean(values, window), "-", color="black", lw=1.5,
+                    label=f"moving mean ({window})")
+        ax.set_ylabel(text)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize="small")
+    axes[-1].set_xlabel("training episode")
+    if title:
+        axes[0].set_title(title)
+    return save_figure(fig, path)

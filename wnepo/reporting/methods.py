@@ -1,0 +1,43 @@
+"""The methods a report compares: the paper's order, labels and Table 3, and how a run's ``algo`` and
+``expert`` name its method."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+#: The paper's methods in the order of its Table 3; other algos follow in alphabetical order.
+PAPER_ORDER = ("ilqg", "gps", "we_gps", "ppo", "we_ppo", "wnepo", "gps_ppo")
+LABELS = {"ilqg": "iLQG", "gps": "GPS", "we_gps": "WE-GPS", "ppo": "PPO", "we_ppo": "WE-PPO", "wnepo": "WNEPO",
+          "gps_ppo": "GPS-PPO"}
+#: How a method's label names a non-default expert (``results.json``'s ``expert``).
+EXPERT_LABELS = {"mpc": "MPC expert"}
+#: Table 3 of the paper: (distance m, average steps for task completion, convergence episodes); None where
+#: the paper writes "Failure" / "Not converged".
+PAPER_TABLE3 = {"ilqg": (4.56, 77.9, 1100), "gps": (4.49, 78.0, 1400), "we_gps": (4.51, 78.2, 1300),
+                "ppo": (4.83, 75.6, 3700), "we_ppo": (4.91, 72.1, 3300), "wnepo": (4.95, 71.4, 1900),
+                "gps_ppo": (2.63, None, None)}
+
+
+def method_id(algo: str | None, expert: str | None) -> str | None:
+    """The method a run belongs to in the report: its ``algo``, or ``ALGO+EXPERT`` when it ran with another
+    expert than the default (``"gps+mpc"`` for ``algo=gps expert=mpc``), so that one report can hold both."""
+    if algo is None or expert in (None, "lqr"):
+        return algo
+    return f"{algo}+{expert}"
+
+
+def method_order(algos: Iterable[str]) -> list[str]:
+    """The paper's Table 3 order, each method's other-expert variants right after it, then any other method
+    alphabetically."""
+    algos = set(algos)
+    ordered = []
+    for a in PAPER_ORDER:
+        ordered += [a] if a in algos else []
+        ordered += sorted(m for m in algos if m.startswith(f"{a}+"))
+    return ordered + sorted(algos - set(ordered))
+
+
+def label(algo: str) -> str:
+    base, _, expert = algo.partition("+")
+    name = LABELS.get(base, base)
+    return f"{name} ({EXPERT_LABELS.get(expert, expert)})" if expert else name

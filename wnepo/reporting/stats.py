@@ -1,0 +1,107 @@
+"""Table 3's statistics: mean ± sample std over a method's seeds (:class:`Stat`), one method's row
+(:class:`MethodSummary`), and the best run (the one Figures 6-7 and the video show)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from wnepo.reporting.measures import CONTACT_THRESHOLD_N, DEBOUNCE_STEPS
+from wnepo.reporting.methods import method_order
+from wnepo.reporting.runs import Run
+
+#: A method "fails" (paper: GPS-PPO) where its mean evaluation fall rate exceeds this.
+FAILURE_FALL_RATE = 0.5
+#: Table 3's steps column in words (``table3.md``, ``summary.json``).
+TOUCHDOWN_DEFINITION = (f"foot touchdowns over the evaluated walk (walk.csv), both feet together: a foot is on the "
+                        f"ground while its normal contact force > {CONTACT_THRESHOLD_N} N, a change of state counts "
+                        f"once it has lasted {DEBOUNCE_STEPS} control steps, a touchdown is an air-to-ground change "
+                        f"(a foot that starts on the floor is not one); 'Failure' where the mean eval_fall_rate > "
+                        f"{FAILURE_FALL_RATE}")
+
+
+@dataclass(frozen=True)
+class Stat:
+    """Mean and sample std (None below two values) of the finite values given, and how many there were."""
+
+    mean: float | None
+    std: float | None
+    n: int
+
+    @classmethod
+    def of(cls, values: Iterable[float | None]) -> Stat:
+        finite = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+        if not finite:
+            return cls(None, None, 0)
+        std = float(np.std(finite, ddof=1)) if len(finite) > 1 else None
+        return cls(float(np.mean(finite)), std, len(finite))
+
+    def cell(self, digits: int) -> str:
+        if self.mean is None:
+            return "—"
+        if self.std is None:
+            return f"{self.mean:.{digits}f}"
+        return f"{self.mean:.{digits}f} ± {self.std:.{digits}f}"
+
+    def as_dict(self) -> dict:
+        return {"mean": self.mean, "std": self.std, "n": self.n}
+
+
+@dataclass
+class MethodSummary:
+    """One method's row of Table 3 over its valid runs."""
+
+    algo: str
+    runs: list[Run]
+    distance: Stat
+    touchdowns: Stat
+    convergence: Stat
+    converged: int
+    fall_rate: Stat
+    effort: Stat
+    eval_return: Stat
+
+    @property
+    def failed(self) -> bool:
+        return self.fall_rate.mean is not None and self.fall_rate.mean > FAILURE_FALL_RATE
+
+    @property
+    def not_converged(self) -> bool:
+        return 2 * self.converged < len(self.runs)
+
+    def steps_cell(self) -> str:
+        return "Failure" if self.failed else self.touchdowns.cell(1)
+
+    def convergence_cell(self) -> str:
+        if self.not_converged:
+            return "Not converged"
+        cell = self.convergence.cell(0)
+        if self.converged < len(self.runs):
+            cell += f" ({self.converged} of {len(self.runs)} seeds)"
+        return cell
+
+
+def summarize_method(algo: str, runs: list[Run]) -> MethodSummary:
+    converged = [r.convergence.episode for r in runs if r.convergence and r.convergence.episode is not None]
+    return MethodSummary(
+        algo=algo, runs=runs,
+        distance=Stat.of(r.results["eval_distance_m_mean"] for r in runs),
+        touchdowns=Stat.of(r.touchdowns.total if r.touchdowns else None for r in runs),
+        convergence=Stat.of(converged), converged=len(converged),
+        fall_rate=Stat.of(r.results["eval_fall_rate"] for r in runs),
+        effort=Stat.of(r.results.get("eval_effort_mean") for r in runs),
+        eval_return=Stat.of(r.results.get("eval_return_mean") for r in runs),
+    )
+
+
+def best_run(runs: list[Run]) -> Run | None:
+    """The run of the highest ``eval_distance_m_mean`` that has a walk trace (ties: the first in method order)."""
+    order = {a: i for i, a in enumerate(method_order(r.algo for r in runs))}
+    candidates = [r for r in runs if r.walk]
+    if not candidates:
+        return None
+    return max(sorted(candidates, key=lambda r: (order[r.algo], str(r.seed), r.name)),
+               key=lambda r: r.results["eval_distance_m_mean"])
