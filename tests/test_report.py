@@ -379,3 +379,36 @@ def test_identical_curves_are_drawn_apart_and_labelled(tmp_path, monkeypatch):
     assert not any("PPO" in text and "identical" in text for text in labels)  # different curves: no note
     we_gps = next(d for d in fig8 if "identical" in d[0])
     assert we_gps[1] == "--" and we_gps[2] is not None
+
+
+def test_a_runs_figures_are_the_reports_over_that_run_and_name_every_iteration(tmp_path, monkeypatch):
+    from wnepo.reporting.figures import write_run_figures
+
+    run = tmp_path / "gps_biped_s0"
+    run.mkdir()
+    iterations = [{"iteration": k, "controller_return": 10.0 * k, "controller_distance_m": 0.1 * k,
+                   "policy_return": 5.0 * k, "policy_distance_m": "", "deterministic_return": 9.0 * k}
+                  for k in range(3)]
+    imitation = [{"iteration": k, "epoch": e, "rmse": 1.0 / (e + k)} for k in range(3) for e in range(1, 4)]
+    for name, rows in (("iterations.csv", iterations), ("imitation.csv", imitation)):
+        with (run / name).open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+    drawn = []
+    real_plot = _pyplot().Axes.plot
+
+    def recording_plot(ax, *args, **kwargs):
+        drawn.append((kwargs.get("label"), list(args[1]) if len(args) > 1 else None))
+        return real_plot(ax, *args, **kwargs)
+
+    monkeypatch.setattr(_pyplot().Axes, "plot", recording_plot)
+    written = write_run_figures(run, "gps", "gps (fitted dynamics), seed 0")
+    assert [p.name for p in written] == ["fig4.png", "fig5.png"] and all(p.is_file() for p in written)
+    fig4 = [(text, ys) for text, ys in drawn if text and "iteration" not in text]
+    assert fig4 == [("GPS controllers (n=1)", [0.0, 10.0, 20.0]), ("GPS policy (n=1)", [0.0, 5.0, 10.0]),
+                    ("GPS noise-free controllers (n=1)", [0.0, 9.0, 18.0]),
+                    ("GPS controllers (n=1)", [0.0, 0.1, 0.2])]  # distance: the policy's column is empty
+    fig5 = [(text, ys) for text, ys in drawn if text and "iteration" in text]
+    assert [text for text, _ in fig5] == [f"GPS iteration {k}" for k in range(3)]
+    assert fig5[2][1] == pytest.approx([1 / 3, 1 / 4, 1 / 5])

@@ -4,6 +4,7 @@ curve of one run (``curve.png``) and :func:`save_figure`, through which every fi
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -11,7 +12,7 @@ import numpy as np
 
 from wnepo.reporting.measures import SMOOTHING_FRACTION, moving_mean, number, smoothing_window
 from wnepo.reporting.methods import label
-from wnepo.reporting.runs import Run
+from wnepo.reporting.runs import Run, read_csv_rows
 from wnepo.reporting.stats import MethodSummary
 
 matplotlib.use("Agg")  # figures are files, never windows
@@ -121,59 +122,96 @@ def _by_key(rows: list[dict], key: str, value: str) -> dict[float, float]:
     return out
 
 
-def plot_fig4(methods: list[MethodSummary], path: Path) -> str:
-    """Controller return per iteration (solid; the policy's dashed where recorded), mean ± std over seeds."""
+#: Figure 4's panels: (label, column of the controllers, column of the policy, column of the noise-free controller).
+FIG4_PANELS = (("average return", "controller_return", "policy_return", "deterministic_return"),
+               ("distance (m)", "controller_distance_m", "policy_distance_m", "deterministic_distance_m"))
+
+
+@dataclass
+class RunSeries:
+    """What a figure draws of one method: its label key and runs (a :class:`MethodSummary` is one too)."""
+
+    algo: str
+    runs: list[Run]
+
+
+def plot_fig4(methods: list[MethodSummary | RunSeries], path: Path, title: str | None = None) -> str:
+    """Return (top) and distance (bottom) per iteration, mean ± std over seeds: the controllers' training
+    rollouts (solid), the policy's noise-free rollouts (dashed) and the controllers' noise-free rollouts
+    (dotted), each where ``iterations.csv`` records it."""
+    heading = title or "Figure 4: return and distance per iteration, mean ± std over seeds"
     with_iterations = [m for m in methods if any(r.iterations for r in m.runs)]
     if not with_iterations:
-        return _placeholder(path, "Figure 4: controller return per iteration",
-                            "no run wrote iterations.csv (only methods with controllers do)")
+        return _placeholder(path, heading, "no run wrote iterations.csv (only methods with controllers do)")
     plt = _pyplot()
     colors = _colors([m.algo for m in methods])
-    fig, ax = plt.subplots(figsize=(8, 4.8))
+    many = sum(len(m.runs) > 0 for m in with_iterations) > 1
+    fig, axes = plt.subplots(2, 1, figsize=(12 if many else 8, 6.4), sharex=True)
     drawn = False
-    for m in with_iterations:
-        for column, style, suffix in (("controller_return", "-", "controllers"), ("policy_return", "--", "policy")):
-            per_run = [_by_key(r.iterations, "iteration", column) for r in m.runs if r.iterations]
-            per_run = [c for c in per_run if c]
-            if not per_run:
-                continue
-            grid = np.array(sorted(set().union(*per_run)))
-            curves = [np.array([c.get(x, np.nan) for x in grid]) for c in per_run]
-            _band(ax, grid, curves, colors[m.algo], f"{label(m.algo)} {suffix} (n={len(per_run)})", style,
-                  _variant_marker(m.algo, "o"))
-            drawn = True
+    for ax, (ylabel, *columns) in zip(axes, FIG4_PANELS, strict=True):
+        for m in with_iterations:
+            for column, style, suffix in zip(columns, ("-", "--", ":"),
+                                             ("controllers", "policy", "noise-free controllers"), strict=True):
+                per_run = [_by_key(r.iterations, "iteration", column) for r in m.runs if r.iterations]
+                per_run = [c for c in per_run if c]
+                if not per_run:
+                    continue
+                grid = np.array(sorted(set().union(*per_run)))
+                curves = [np.array([c.get(x, np.nan) for x in grid]) for c in per_run]
+                _band(ax, grid, curves, colors[m.algo], f"{label(m.algo)} {suffix} (n={len(per_run)})", style,
+                      _variant_marker(m.algo, "o"))
+                drawn = True
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
     if not drawn:
         plt.close(fig)
-        return _placeholder(path, "Figure 4: controller return per iteration",
-                            "iterations.csv holds no controller_return values")
-    ax.set_xlabel("iteration k")
-    ax.xaxis.set_major_locator(_pyplot().MaxNLocator(integer=True))
-    ax.set_ylabel("average return")
-    ax.set_title("Figure 4: controller return per iteration, mean ± std over seeds")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize="small")
+        return _placeholder(path, heading, "iterations.csv holds no controller_return values")
+    axes[-1].set_xlabel("iteration k")
+    axes[-1].xaxis.set_major_locator(plt.MaxNLocator(integer=True))
+    axes[0].set_title(heading)
+    if many:  # one entry per method and line kind: beside the panels, not over the curves
+        axes[0].legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    else:
+        axes[0].legend(fontsize="small")
     save_figure(fig, path)
     return "written"
 
 
-def plot_fig5(methods: list[MethodSummary], path: Path, iteration: int | None = None) -> str:
-    """Imitation RMSE per epoch at one iteration (default: each run's last), mean ± std over seeds."""
+def plot_fig5(methods: list[MethodSummary | RunSeries], path: Path, iteration: int | None = None, *,
+              every_iteration: bool = False, title: str | None = None) -> str:
+    """Imitation RMSE per epoch, mean ± std over seeds: at one iteration (default: each run's last) or, with
+    ``every_iteration``, one line per iteration (one run's figure), each named in the legend."""
     which = "the last iteration" if iteration is None else f"iteration {iteration}"
+    heading = title or (f"Figure 5: imitation RMSE at {which}, mean ± std over seeds" if not every_iteration
+                        else "Figure 5: imitation RMSE per epoch, every iteration")
     with_imitation = [m for m in methods if any(r.imitation for r in m.runs)]
     if not with_imitation:
-        return _placeholder(path, "Figure 5: imitation RMSE per epoch",
-                            "no run wrote imitation.csv (only methods that imitate controllers do)")
+        return _placeholder(path, heading, "no run wrote imitation.csv (only methods that imitate controllers do)")
     plt = _pyplot()
     colors = _colors([m.algo for m in methods])
     fig, ax = plt.subplots(figsize=(7, 4.5))
     drawn = False
     for m in with_imitation:
+        iterations_of = [{i for i in (number(r["iteration"]) for r in run.imitation or []) if math.isfinite(i)}
+                         for run in m.runs]
+        if every_iteration:
+            chosen_all = sorted(set().union(*iterations_of))
+            cmap = plt.get_cmap("viridis")
+            for j, chosen in enumerate(chosen_all):
+                per_run = [_by_key([r for r in run.imitation or [] if number(r["iteration"]) == chosen], "epoch",
+                                   "rmse") for run in m.runs]
+                per_run = [c for c in per_run if c]
+                if per_run:
+                    grid = np.array(sorted(set().union(*per_run)))
+                    _band(ax, grid, [np.array([c.get(x, np.nan) for x in grid]) for c in per_run],
+                          cmap(j / max(len(chosen_all) - 1, 1)), f"{label(m.algo)} iteration {int(chosen)}",
+                          _variant_line(m.algo), _variant_marker(m.algo, "o"))
+                    drawn = True
+            continue
         per_run = []
-        for run in m.runs:
-            rows = run.imitation or []
-            iterations = {i for i in (number(r["iteration"]) for r in rows) if math.isfinite(i)}
+        for run, iterations in zip(m.runs, iterations_of, strict=True):
             chosen = iteration if iteration is not None else (max(iterations) if iterations else None)
-            curve = _by_key([r for r in rows if number(r["iteration"]) == chosen], "epoch", "rmse")
+            curve = _by_key([r for r in run.imitation or [] if number(r["iteration"]) == chosen], "epoch", "rmse")
             if curve:
                 per_run.append(curve)
         if not per_run:
@@ -184,14 +222,44 @@ def plot_fig5(methods: list[MethodSummary], path: Path, iteration: int | None = 
         drawn = True
     if not drawn:
         plt.close(fig)
-        return _placeholder(path, "Figure 5: imitation RMSE per epoch", f"imitation.csv has no rows at {which}")
+        return _placeholder(path, heading, f"imitation.csv has no rows at {which}")
     ax.set_xlabel("epoch")
+    ax.xaxis.set_major_locator(plt.MaxNLocator(integer=True))
     ax.set_ylabel("RMSE (policy vs controller actions)")
-    ax.set_title(f"Figure 5: imitation RMSE at {which}, mean ± std over seeds")
+    ax.set_title(heading)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize="small")
+    ax.legend(fontsize="small", ncol=2 if every_iteration and len(ax.lines) > 8 else 1)
     save_figure(fig, path)
     return "written"
+
+
+def write_run_figures(run_dir: Path, method: str, title: str) -> list[Path]:
+    """One run's ``fig4.png`` (from its ``iterations.csv``) and ``fig5.png`` (from ``imitation.csv``, every
+    iteration), where it wrote those files: the report's Figure 4 and 5 functions over this one run.
+
+    Args:
+        run_dir: the run directory.
+        method: the method's id (:func:`~wnepo.reporting.methods.method_id`), which names the lines.
+        title: the figures' heading (e.g. ``"gps (fitted dynamics), seed 1"``).
+
+    Returns:
+        The figures written.
+    """
+    run_dir = Path(run_dir)
+    run = Run(path=run_dir, name=run_dir.name, algo=method)
+    written = []
+    if (run_dir / "iterations.csv").is_file():
+        run.iterations = read_csv_rows(run_dir / "iterations.csv")
+        if run.iterations:
+            plot_fig4([RunSeries(method, [run])], run_dir / "fig4.png", title=f"Figure 4: {title}")
+            written.append(run_dir / "fig4.png")
+    if (run_dir / "imitation.csv").is_file():
+        run.imitation = read_csv_rows(run_dir / "imitation.csv")
+        if run.imitation:
+            plot_fig5([RunSeries(method, [run])], run_dir / "fig5.png", every_iteration=True,
+                      title=f"Figure 5: {title}")
+            written.append(run_dir / "fig5.png")
+    return written
 
 
 def _walk_series(walk: list[dict], column: str) -> np.ndarray:
