@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from wnepo import report
-from wnepo.report import convergence_episode, count_touchdowns, main, walk_touchdowns
+from wnepo.reporting import convergence_episode, count_touchdowns, main, moving_mean, walk_touchdowns
+from wnepo.reporting.figures import _pyplot
 
 FIGURES = ("fig4.png", "fig5.png", "fig6.png", "fig7.png", "fig8.png")
 
@@ -123,7 +123,7 @@ def test_convergence_ignores_scale_and_sign(returns, scale, negate):
     conv = convergence_episode(episodes, transformed)
     if reference.tolerance > 1e-6:  # far from rounding at the band's edge
         edges = [abs(abs(s - reference.final) - reference.tolerance) for s in
-                 report.moving_mean(returns, reference.window)]
+                 moving_mean(returns, reference.window)]
         if min(edges) > 1e-6 * max(1.0, reference.tolerance):
             assert conv.episode == reference.episode
 
@@ -365,13 +365,13 @@ def test_identical_curves_are_drawn_apart_and_labelled(tmp_path, monkeypatch):
                  iterations=iterations)
     make_run(tmp_path, "ppo_biped_s0", algo="ppo", seed=0, distance=1.0, returns=[r + 1 for r in returns])
     drawn = []
-    real_plot = report._pyplot().Axes.plot
+    real_plot = _pyplot().Axes.plot
 
     def recording_plot(ax, *args, **kwargs):
         drawn.append((kwargs.get("label"), args[2] if len(args) > 2 else "-", kwargs.get("marker")))
         return real_plot(ax, *args, **kwargs)
 
-    monkeypatch.setattr(report._pyplot().Axes, "plot", recording_plot)
+    monkeypatch.setattr(_pyplot().Axes, "plot", recording_plot)
     assert main([str(tmp_path)]) == 0
     fig8 = [d for d in drawn if d[0] and "(n=1)" in d[0] and "controllers" not in d[0]]
     labels = [d[0] for d in fig8]
@@ -379,3 +379,36 @@ def test_identical_curves_are_drawn_apart_and_labelled(tmp_path, monkeypatch):
     assert not any("PPO" in text and "identical" in text for text in labels)  # different curves: no note
     we_gps = next(d for d in fig8 if "identical" in d[0])
     assert we_gps[1] == "--" and we_gps[2] is not None
+
+
+def test_a_runs_figures_are_the_reports_over_that_run_and_name_every_iteration(tmp_path, monkeypatch):
+    from wnepo.reporting.figures import write_run_figures
+
+    run = tmp_path / "gps_biped_s0"
+    run.mkdir()
+    iterations = [{"iteration": k, "controller_return": 10.0 * k, "controller_distance_m": 0.1 * k,
+                   "policy_return": 5.0 * k, "policy_distance_m": "", "deterministic_return": 9.0 * k}
+                  for k in range(3)]
+    imitation = [{"iteration": k, "epoch": e, "rmse": 1.0 / (e + k)} for k in range(3) for e in range(1, 4)]
+    for name, rows in (("iterations.csv", iterations), ("imitation.csv", imitation)):
+        with (run / name).open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+    drawn = []
+    real_plot = _pyplot().Axes.plot
+
+    def recording_plot(ax, *args, **kwargs):
+        drawn.append((kwargs.get("label"), list(args[1]) if len(args) > 1 else None))
+        return real_plot(ax, *args, **kwargs)
+
+    monkeypatch.setattr(_pyplot().Axes, "plot", recording_plot)
+    written = write_run_figures(run, "gps", "gps (fitted dynamics), seed 0")
+    assert [p.name for p in written] == ["fig4.png", "fig5.png"] and all(p.is_file() for p in written)
+    fig4 = [(text, ys) for text, ys in drawn if text and "iteration" not in text]
+    assert fig4 == [("GPS controllers (n=1)", [0.0, 10.0, 20.0]), ("GPS policy (n=1)", [0.0, 5.0, 10.0]),
+                    ("GPS noise-free controllers (n=1)", [0.0, 9.0, 18.0]),
+                    ("GPS controllers (n=1)", [0.0, 0.1, 0.2])]  # distance: the policy's column is empty
+    fig5 = [(text, ys) for text, ys in drawn if text and "iteration" in text]
+    assert [text for text, _ in fig5] == [f"GPS iteration {k}" for k in range(3)]
+    assert fig5[2][1] == pytest.approx([1 / 3, 1 / 4, 1 / 5])
