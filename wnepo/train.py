@@ -57,7 +57,8 @@ from wnepo.render import (
     write_trace_csv,
     write_video,
 )
-from wnepo.reporting.figures import plot_learning_curve
+from wnepo.reporting.figures import plot_learning_curve, write_run_figures
+from wnepo.reporting.methods import method_id
 from wnepo.validation import validate_config
 
 log = logging.getLogger(__name__)
@@ -221,6 +222,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     if recorder.history:
         plot_learning_curve(recorder.history, run_dir / "curve.png",
                             title=f"{cfg.algo.name} on {cfg.env.name}, seed {cfg.seed}")
+    write_run_figures(run_dir, method_id(cfg.algo.name, OmegaConf.select(cfg, "expert.name")),
+                      f"{algo.run_label}, seed {cfg.seed}")  # fig4.png, fig5.png where the method logs iterations
     start = time.perf_counter()
     write_walk(algo, cfg, run_dir, env_options)
     timing["walk_s"] = time.perf_counter() - start

@@ -118,6 +118,11 @@ class Algorithm(ABC):
         self.cfg = cfg
         self.run = run
 
+    @property
+    def run_label(self) -> str:
+        """How the run's figures name the method (e.g. ``"gps (fitted dynamics)"``); the method's name."""
+        return str(self.cfg.algo.name)
+
     @classmethod
     def for_config(cls, cfg: DictConfig) -> type[Algorithm]:
         """The class that runs ``cfg``: this one, unless the method's config picks another (``algo=ilqg

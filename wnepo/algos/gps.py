@@ -36,7 +36,7 @@ from tensordict import TensorDictBase
 
 from wnepo.algos.base import Algorithm, RunContext, buffer_discount, buffer_discount_problem, expert_name
 from wnepo.algos.experts import Expert, make_expert
-from wnepo.algos.ilqg import _config_error, _is_int, _is_number, plot_fig4, validate_ilqg_config
+from wnepo.algos.ilqg import _config_error, _is_int, _is_number, validate_ilqg_config
 from wnepo.algos.mpc_expert import validate_expert_config
 from wnepo.algos.ppo import PPOAlgorithm, build_actor, validate_ppo_config
 from wnepo.algos.ppo_weighted import buffer_capacity_transitions
@@ -232,6 +232,11 @@ class Guidance:
         self._imitation_file = None
         self.switch: dict[str, Any] = {}
 
+    @property
+    def label(self) -> str:
+        """The method and its expert, as figures name them (e.g. ``"gps (fitted dynamics)"``)."""
+        return f"{self.cfg.algo.name} ({self.expert.label})"
+
     def expert_budget_left(self) -> bool:
         """False once the expert's own budget is spent (the MPC expert's ``expert.episodes_per_condition``)."""
         return self.expert.budget_left()
@@ -325,17 +330,11 @@ class Guidance:
             self._imitation.writeheader()
 
     def close(self) -> None:
-        """Closes the logs and draws ``fig4.png`` and ``fig5.png``."""
+        """Closes the logs (``fig4.png`` and ``fig5.png`` are drawn from them when the run ends)."""
         if self._writer is not None:
             self._writer.__exit__(None, None, None)
             self._imitation_file.close()
             self._writer = None
-        if self.history:
-            run_dir = Path(self.run.run_dir)
-            title = f"{self.cfg.algo.name} ({self.expert.label}), seed {self.cfg.seed}"
-            plot_fig4([e.controllers for e in self.history], run_dir / "fig4.png", title=title,
-                      policy=[(e.policy_return, e.policy_distance_m) for e in self.history])
-            plot_imitation(self.history, run_dir / "fig5.png", title=title)
         self.run.summary.update({"gps_iterations": len(self.history), **self.switch, **self.expert.summary()})
 
     def _write(self, entry: GPSIterationLog, phase: str) -> None:
@@ -382,28 +381,6 @@ class Guidance:
             self.buffer.load_state_dict(state["guidance.buffer"])
 
 
-def plot_imitation(history: list[GPSIterationLog], path: Path, title: str = "") -> Path:
-    """Figure 5 of one run: the imitation RMSE against the epoch, one line per iteration."""
-    import matplotlib.pyplot as plt
-
-    from wnepo.plots import save_figure
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    drawn = [e for e in history if e.imitation_rmse]
-    cmap = plt.get_cmap("viridis")
-    for j, e in enumerate(drawn):
-        ax.plot(range(1, len(e.imitation_rmse) + 1), e.imitation_rmse, "-", color=cmap(j / max(len(drawn) - 1, 1)),
-                label=f"iteration {e.iteration}" if j in (0, len(drawn) - 1) else None)
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("imitation RMSE (normalised action units)")
-    ax.grid(alpha=0.3)
-    if drawn:
-        ax.legend(fontsize="small")
-    if title:
-        ax.set_title(title)
-    return save_figure(fig, path)
-
-
 class GPSAlgorithm(Algorithm):
     """``algo=gps`` (``we_gps`` with the weighted buffer); see the module docstring."""
 
@@ -416,6 +393,10 @@ class GPSAlgorithm(Algorithm):
         if cls.weighted and cfg.buffer.get("kind") != "weighted":
             raise _config_error(f"buffer.kind={cfg.buffer.get('kind')!r}: algo={cfg.algo.name} trains on the "
                                 f"weighted buffer; use buffer=weighted (or algo=gps for the FIFO buffer)")
+
+    @property
+    def run_label(self) -> str:
+        return self.guidance.label
 
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
@@ -464,6 +445,10 @@ class GPSPPOAlgorithm(PPOAlgorithm):
     def validate_config(cls, cfg: DictConfig) -> None:
         validate_badmm_config(cfg)
         validate_ppo_config(cfg)
+
+    @property
+    def run_label(self) -> str:
+        return self.guidance.label
 
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)

@@ -9,19 +9,17 @@ checkpointed state, and the run files.
 
 Logs: ``iterations.csv`` (``wnepo.runfiles.ITERATIONS_FIELDS`` then ``ILQG_FIELDS``, means over
 conditions), ``ilqg_conditions.csv`` (one row per iteration and condition), the TorchRL logger (``ilqg/*``)
-and ``fig4.png`` (controller return and distance per iteration).
+and, drawn from ``iterations.csv`` when the run ends, ``fig4.png`` (return and distance per iteration).
 """
 
 from __future__ import annotations
 
 import importlib
 import logging
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
@@ -260,6 +258,10 @@ class ILQGAlgorithm(Algorithm):
     def validate_config(cls, cfg: DictConfig) -> None:
         validate_ilqg_config(cfg)
 
+    @property
+    def run_label(self) -> str:
+        return f"ilqg ({self.cfg.control.dynamics} dynamics)"
+
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
         self.setup = ControllerSetup.from_config(cfg, run)
@@ -300,9 +302,6 @@ class ILQGAlgorithm(Algorithm):
                 if not recorder.exhausted and (max_iterations is None or self.trainer.iteration < max_iterations):
                     self.run.boundary(self)
         self._summarise()
-        if self.history:
-            plot_fig4(self.history, run_dir / "fig4.png", title=f"ilqg ({self.cfg.control.dynamics} dynamics), "
-                                                                   f"seed {self.cfg.seed}")
 
     def _summarise(self) -> None:
         converged = next((e.iteration for e in self.history if e.converged), None)
@@ -326,35 +325,3 @@ class ILQGAlgorithm(Algorithm):
             self.setup.load_runtime_state_dict(state["runtime"])
         if "history" in state:
             self.history = dataclasses_from_json(IterationLog, state["history"])
-
-
-def plot_fig4(history: Sequence[IterationLog], path: Path, title: str = "",
-              policy: Sequence[tuple[float, float]] | None = None) -> Path:
-    """Figure 4: the controllers' mean return (stochastic training rollouts and, where run, the noise-free
-    rollout) and distance per iteration, one thin line per condition; with ``policy`` (one (return, distance)
-    per iteration, e.g. the guided methods' noise-free policy rollouts) a line for the policy too."""
-    import matplotlib.pyplot as plt
-
-    from wnepo.plots import save_figure
-
-    its = [e.iteration for e in history]
-    fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    for ax, name, det, label in ((axes[0], "returns", "deterministic_return", "return"),
-                                 (axes[1], "distance_m", "deterministic_distance_m", "distance (m)")):
-        n_cond = len(history[0].conditions)
-        for i in range(n_cond):
-            ax.plot(its, [getattr(e.conditions[i], name) for e in history], "-", lw=0.7, alpha=0.4, color="C0")
-        ax.plot(its, [e.mean(name) for e in history], "o-", color="C0", label="training rollouts (mean)")
-        det_values = [e.mean(det) for e in history]
-        if any(np.isfinite(det_values)):
-            ax.plot(its, det_values, "s--", color="C1", label="noise-free controller (mean)")
-        if policy is not None:
-            column = 0 if name == "returns" else 1
-            ax.plot(its, [p[column] for p in policy], "^-", color="C2", label="noise-free policy (mean)")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize="small")
-    axes[1].set_xlabel("iteration k")
-    if title:
-        axes[0].set_title(title)
-    return save_figure(fig, path)

@@ -62,6 +62,10 @@ class MPCExpertAlgorithm(Algorithm):
 
     name = "ilqg"
 
+    @property
+    def run_label(self) -> str:
+        return "ilqg (MPC expert)"
+
     @classmethod
     def validate_config(cls, cfg: DictConfig) -> None:
 
