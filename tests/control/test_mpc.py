@@ -252,7 +252,7 @@ def test_algo_ilqg_expert_mpc_trains_evaluates_and_writes_results(tmp_path):
     import csv
     import json
 
-    from wnepo.algos import RunContext, algorithm_class
+    from wnepo.algos import RunContext, algorithm_class, algorithm_for
     from wnepo.algos.mpc_expert import MPCExpertAlgorithm
     from wnepo.train import run_training
 
@@ -264,8 +264,8 @@ def test_algo_ilqg_expert_mpc_trains_evaluates_and_writes_results(tmp_path):
     assert [int(r["iteration"]) for r in rows] == [0, 1]
     assert all(float(r["compute_s"]) > 0 and r["shaped_cost"] != "" for r in rows)
     assert json.loads((tmp_path / "results.json").read_text())["eval_fall_rate"] >= 0
-    algo = algorithm_class("ilqg")(cfg, RunContext(cfg=cfg, run_dir=tmp_path / "x", recorder=None))
-    assert isinstance(algo, MPCExpertAlgorithm)
+    assert algorithm_class("ilqg").for_config(cfg) is MPCExpertAlgorithm is algorithm_for(cfg)
+    algo = algorithm_for(cfg)(cfg, RunContext(cfg=cfg, run_dir=tmp_path / "x", recorder=None))
     algo.load_checkpoint(tmp_path / "checkpoints" / "final.pt")
     assert algo.iteration == 2 and algo.controllers[0].T == 11
 

@@ -185,7 +185,8 @@ def test_repeated_non_finite_losses_stop_the_run_after_a_checkpoint(tmp_path, mo
 def test_non_finite_dynamics_fit_inputs_and_an_indefinite_quu_are_absorbed(tmp_path, monkeypatch):
     """One rollout's states turn NaN and the cost turns concave in u: the iterations still end with finite
     controllers, the fault noted in iterations.csv."""
-    from wnepo.algos import ilqg
+    from wnepo.control.biped_cost import BipedCost
+    from wnepo.experts import ilqg
 
     original_pad = ilqg.pad_episodes
 
@@ -194,7 +195,7 @@ def test_non_finite_dynamics_fit_inputs_and_an_indefinite_quu_are_absorbed(tmp_p
         episodes[0]["next", "state"][4:] = math.nan
         return original_pad(episodes, horizon, notes)
 
-    original_quadratize = ilqg.BipedCost.quadratize
+    original_quadratize = BipedCost.quadratize
 
     def concave(self, X, U, mask=None):
         q = original_quadratize(self, X, U, mask) if mask is not None else original_quadratize(self, X, U)
@@ -203,7 +204,7 @@ def test_non_finite_dynamics_fit_inputs_and_an_indefinite_quu_are_absorbed(tmp_p
         return QuadraticCost(C, q.c, q.c0)
 
     monkeypatch.setattr(ilqg, "pad_episodes", poisoned_pad)
-    monkeypatch.setattr(ilqg.BipedCost, "quadratize", concave)
+    monkeypatch.setattr(BipedCost, "quadratize", concave)
     run_training(compose_config("algo=ilqg"), tmp_path)
     with open(tmp_path / "iterations.csv", newline="") as f:
         rows = list(csv.DictReader(f))
