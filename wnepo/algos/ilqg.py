@@ -24,6 +24,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from wnepo.algos.base import Algorithm, RunContext, expert_name
+from wnepo.biped_reward import EQ26
 from wnepo.collectors.backends import rollout_options
 from wnepo.control.biped_cost import BipedCost, BipedShaping
 from wnepo.control.mujoco_dynamics import ControlStepModel
@@ -72,7 +73,7 @@ def settings_from_config(cfg: DictConfig) -> ILQGSettings:
         prior_min_samples_per_cluster=int(prior.min_samples_per_cluster),
         prior_max_samples=int(prior.max_samples),
         prior_strength=float(prior.strength),
-        prior_max_iterations=int(prior.get("max_iterations", 100)),
+        prior_max_iterations=int(prior.max_iterations),
         fd_eps=float(control.fd_eps),
         fd_centered=bool(control.fd_centered),
         noise_floor=float(control.noise_floor),
@@ -204,7 +205,7 @@ class ControllerSetup:
         dm_env = envs[0].base_env._env
         horizon = int(round(dm_env._step_limit))
         options = run.env_options
-        height_weight = 50.0 / (0.05**2) if options.get("normalized_z_reward", False) else 50.0
+        height_weight = EQ26.height_weight_for(bool(options.get("normalized_z_reward", False)))
         cost = BipedCost(
             horizon=horizon,
             height_weight=height_weight,

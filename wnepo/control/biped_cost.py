@@ -49,6 +49,8 @@ from dataclasses import dataclass
 
 import torch
 
+from wnepo.biped_reward import EQ26
+
 from .cost import QuadraticCost
 
 __all__ = ["BipedCost", "BipedShaping", "REFERENCE_HEIGHT_OFFSET", "STATE_INDEX"]
@@ -119,9 +121,9 @@ class BipedCost:
     """
 
     horizon: int
-    height_weight: float = 50.0
-    lateral_weight: float = 3.0
-    action_weight: float = 0.02
+    height_weight: float = EQ26.height_weight
+    lateral_weight: float = EQ26.lateral_weight
+    action_weight: float = EQ26.action_weight
     duration_reward: float | None = None
     shaping: BipedShaping = BipedShaping()
     height_offset: float = REFERENCE_HEIGHT_OFFSET
@@ -133,7 +135,7 @@ class BipedCost:
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         if self.duration_reward is None:
-            object.__setattr__(self, "duration_reward", 25.0 / self.horizon)
+            object.__setattr__(self, "duration_reward", EQ26.duration_reward / self.horizon)
 
     @property
     def points(self) -> int:

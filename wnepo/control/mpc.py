@@ -70,6 +70,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from wnepo.biped_reward import EQ26
+
 from .biped_cost import REFERENCE_HEIGHT_OFFSET, STATE_INDEX, BipedShaping
 from .controller import LinearGaussianController
 
@@ -212,10 +214,10 @@ class BipedMPCCost:
         height_offset: z0 minus the crouch height, m: the height error is ``x[2] − height_offset``.
     """
 
-    height_weight: float = 50.0
-    lateral_weight: float = 3.0
-    action_weight: float = 0.02
-    duration_reward: float = 0.0625
+    height_weight: float = EQ26.height_weight
+    lateral_weight: float = EQ26.lateral_weight
+    action_weight: float = EQ26.action_weight
+    duration_reward: float = EQ26.duration_reward / 400  # 0.0625: a 10 s episode of 25 ms steps
     shaping: BipedShaping = field(default_factory=BipedShaping)
     height_offset: float = REFERENCE_HEIGHT_OFFSET
 

@@ -53,7 +53,8 @@ class PooledGMMPrior:
         max_samples: number of most recent trajectories kept (exactly this many, not one fewer).
         strength: pseudo-counts m = n0 of the prior per step.
         seed: seed of the EM initialisation.
-        max_iterations: EM iteration cap.
+        max_iterations: EM iteration cap per update (5, ``conf/algo/ilqg.yaml``'s ``prior.max_iterations``:
+            each update warm-starts EM from the previous mixture).
         points: the kept trajectories' valid tuples, one ``(n_i, D)`` tensor each.
         gmm: the fitted mixture, ``None`` before the first :meth:`update`.
     """
@@ -63,7 +64,7 @@ class PooledGMMPrior:
     max_samples: int = 20
     strength: float = 1.0
     seed: int = 0
-    max_iterations: int = 100
+    max_iterations: int = 5
     points: tuple[torch.Tensor, ...] = ()
     gmm: GaussianMixture | None = None
 

@@ -257,7 +257,7 @@ class ILQGSettings:
     prior_min_samples_per_cluster: int = 40
     prior_max_samples: int = 20
     prior_strength: float = 1.0
-    prior_max_iterations: int = 100
+    prior_max_iterations: int = 5
     fd_eps: float = 1e-5
     fd_centered: bool = False
     noise_floor: float = 1e-6

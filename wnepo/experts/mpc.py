@@ -15,6 +15,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from wnepo.biped_reward import EQ26
 from wnepo.control.biped_cost import BipedShaping
 from wnepo.control.mpc import BipedMPCCost, MPCExpert, MPCPolicy, MPCSettings
 
@@ -57,8 +58,9 @@ def biped_expert(env_name: str, settings: MPCSettings, shaping: BipedShaping, *,
     dm_env = nominal.base_env._env
     model = dm_env.physics.model.ptr
     horizon_steps = int(round(dm_env._step_limit))
-    height_weight = 50.0 / 0.05**2 if options.get("normalized_z_reward", False) else 50.0
-    cost = BipedMPCCost(height_weight=height_weight, duration_reward=25.0 / horizon_steps, shaping=shaping,
+    height_weight = EQ26.height_weight_for(bool(options.get("normalized_z_reward", False)))
+    cost = BipedMPCCost(height_weight=height_weight, duration_reward=EQ26.duration_reward / horizon_steps,
+                        shaping=shaping,
                         height_offset=dm_env.task.parameters.reference_height_offset)
     expert = MPCExpert(model, cost, settings, n_substeps=int(dm_env._n_sub_steps), action_low=-1.0,
                        action_high=1.0, initial_law=pd_law(model, kp, kd), seed=seed)

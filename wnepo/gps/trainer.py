@@ -112,7 +112,7 @@ class BADMMSettings:
     prior_min_samples_per_cluster: int = 40
     prior_max_samples: int = 20
     prior_strength: float = 1.0
-    prior_max_iterations: int = 100
+    prior_max_iterations: int = 5
     regularization: float = 1e-6
 
 
@@ -509,7 +509,7 @@ def settings_from_config(algo) -> BADMMSettings:
     values.update(prior_max_clusters=int(prior.max_clusters),
                   prior_min_samples_per_cluster=int(prior.min_samples_per_cluster),
                   prior_max_samples=int(prior.max_samples), prior_strength=float(prior.strength),
-                  prior_max_iterations=int(prior.get("max_iterations", 100)))
+                  prior_max_iterations=int(prior.max_iterations))
     return BADMMSettings(**values)
 
 

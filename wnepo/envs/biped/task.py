@@ -10,11 +10,12 @@ import mujoco
 import numpy as np
 from dm_control.suite import base
 
+from wnepo.biped_reward import EQ26
 from wnepo.envs.biped.model import ACTUATED_JOINTS, CONTROL_TIMESTEP, ROOT_BALL, ROOT_SLIDES, BipedParameters
 from wnepo.envs.biped.physics import Physics
 from wnepo.envs.biped.reset import InitialPose, condition_poses, sample_pose
 
-HEIGHT_NORMALISATION = 0.05
+HEIGHT_NORMALISATION = EQ26.height_normalisation
 """The observation's height error is ``(z - z0)/0.05`` (MathWorks' "Scale Height" gain)."""
 FALL_HEIGHT = 0.1
 """A torso centre at or below this height (m) is a fall."""
@@ -22,7 +23,7 @@ MAX_LATERAL_DEVIATION = 1.0
 """``|y|`` beyond this (m) ends the episode."""
 MAX_TILT = math.pi / 4
 """``|yaw|``, ``|pitch|`` or ``|roll|`` at or beyond this (rad) ends the episode."""
-DURATION_REWARD = 25.0
+DURATION_REWARD = EQ26.duration_reward
 """Eq. 26's ``25*Ts/Tf``: 25 over a full episode."""
 MIN_CONTACT_FRACTION = 0.01
 """Redrawn contact stiffness and damping are clipped to at least this fraction of their nominal values."""
@@ -237,10 +238,10 @@ class WalkTask(base.Task):
             height_error /= HEIGHT_NORMALISATION
         return float(
             physics.torso_velocity()[0]
-            - 3.0 * position[1] ** 2
-            - 50.0 * height_error**2
+            - EQ26.lateral_weight * position[1] ** 2
+            - EQ26.height_weight * height_error**2
             + self._duration_reward
-            - 0.02 * np.sum(self._last_action**2)
+            - EQ26.action_weight * np.sum(self._last_action**2)
         )
 
     def get_termination(self, physics: Physics) -> float | None:
