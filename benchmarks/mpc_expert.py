@@ -42,7 +42,7 @@ def main(argv=None) -> dict:
         args.episodes, args.steps = min(args.episodes, 2), min(args.steps, 20)
         args.set = QUICK + args.set
     cfg = OmegaConf.merge(OmegaConf.load(CONF), OmegaConf.from_dotlist(args.set))
-    settings, shaping, init = settings_from_config(cfg)
+    settings, shaping, init = settings_from_config(OmegaConf.to_container(cfg, resolve=True))
     expert = biped_expert(args.env, settings, shaping, kp=float(init["kp"]), kd=float(init["kd"]), seed=args.seed)
     env = make_env(args.env, seed=args.seed)
     reports = []

@@ -41,7 +41,7 @@ def validate_config(cfg: DictConfig) -> None:
         raise ConfigError(f"collector.frames_per_batch={cfg.collector.frames_per_batch!r} must be an integer > 0")
     from wnepo.collectors.backends import validate_collector_config
 
-    validate_collector_config(cfg.collector)  # backend, num_workers, fast, ray
+    validate_collector_config(OmegaConf.to_container(cfg.collector, resolve=True))  # backend, num_workers, fast, ray
     expert = (cfg.get("expert") or {}).get("name", "lqr")
     if expert != "lqr" and cfg.algo.name not in EXPERT_METHODS:
         raise ConfigError(f"expert={expert} is used by algo={','.join(EXPERT_METHODS)} only, not "

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 
 from wnepo.algos.base import RunContext, expert_name
@@ -111,7 +111,7 @@ class MPCExpertGuide:
     label = "MPC expert"
 
     def __init__(self, cfg: DictConfig, run: RunContext):
-        self.source = MPCEpisodeSource(cfg, run)
+        self.source = mpc_episode_source(cfg, run)
         self.num_conditions, self.env_extra = self.source.num_conditions, self.source.env_extra
         self.horizon = self.source.horizon
         self.episodes_per_iteration = self.num_conditions
@@ -137,6 +137,14 @@ class MPCExpertGuide:
         pass
 
 
+def mpc_episode_source(cfg: DictConfig, run: RunContext) -> MPCEpisodeSource:
+    """The MPC expert's episodes of a run's config (``cfg.env``, ``cfg.expert``, ``cfg.algo.num_conditions``,
+    ``cfg.seed``), its groups handed down as plain data."""
+    return MPCEpisodeSource(OmegaConf.to_container(cfg.env, resolve=True),
+                            OmegaConf.to_container(cfg.expert, resolve=True), int(cfg.algo.num_conditions),
+                            int(cfg.seed), run)
+
+
 #: ``cfg.expert.name`` -> the expert class.
 EXPERTS: dict[str, type] = {"lqr": LQRExpert, "mpc": MPCExpertGuide}
 
@@ -150,4 +158,4 @@ def make_expert(cfg: DictConfig, run: RunContext) -> Expert:
         raise ValueError(f"expert.name={name!r} is unknown; valid: {', '.join(EXPERTS)}") from None
 
 
-__all__ = ["EXPERTS", "Expert", "LQRExpert", "MPCExpertGuide", "make_expert"]
+__all__ = ["EXPERTS", "Expert", "LQRExpert", "MPCExpertGuide", "make_expert", "mpc_episode_source"]

@@ -43,6 +43,11 @@ EXPERT_ALGORITHMS = {"mpc": "wnepo.algos.mpc_expert:MPCExpertAlgorithm"}
 # ---------------------------------------------------------------------------------------------- the app's method
 
 
+def _plain(section) -> dict | None:
+    """A config block as plain data (the layers below ``algos`` take no ``DictConfig``)."""
+    return None if section is None else OmegaConf.to_container(section, resolve=True)
+
+
 def _config_error(message: str) -> Exception:
     return ConfigError(message)
 
@@ -231,7 +236,7 @@ class ControllerSetup:
             nominal.close()
         trainer = ILQGTrainer(settings, cost, controllers, horizon, step_model=step_model, seed=int(cfg.seed),
                               controller_kwargs=controller_kwargs,
-                              rollout_options=rollout_options(cfg.get("collector")))  # collector.backend
+                              rollout_options=rollout_options(_plain(cfg.get("collector"))))  # collector.backend
         return cls(num_conditions, env_extra, envs, deterministic_envs, horizon, cost, generator, trainer)
 
 

@@ -23,14 +23,15 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from wnepo.algos.base import Algorithm, RunContext
+from wnepo.algos.experts import mpc_episode_source
 from wnepo.control import LinearGaussianController
 from wnepo.control.mpc import MPCExpert, MPCPolicy
 from wnepo.errors import ConfigError
 from wnepo.experts.mpc import EpisodeReport, biped_expert, settings_from_config
-from wnepo.experts.mpc_source import MPCEpisodeSource, controller_from_episode
+from wnepo.experts.mpc_source import controller_from_episode
 from wnepo.runfiles import ITERATIONS_FIELDS, MPC_FIELDS, IterationWriter
 
 log = logging.getLogger(__name__)
@@ -52,7 +53,7 @@ def validate_expert_config(cfg: DictConfig) -> None:
     if folder is not None and (not isinstance(folder, str) or not folder):
         raise ConfigError(f"expert.cache_dir={folder!r} must be a folder path or null")
     try:
-        settings_from_config(cfg.expert)
+        settings_from_config(OmegaConf.to_container(cfg.expert, resolve=True))
     except (TypeError, ValueError) as err:
         raise ConfigError(f"expert: {err}") from err
 
@@ -76,7 +77,7 @@ class MPCExpertAlgorithm(Algorithm):
 
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
-        self.source = MPCEpisodeSource(cfg, run)
+        self.source = mpc_episode_source(cfg, run)
         self.settings, self.shaping, self._init = self.source.settings, self.source.shaping, self.source.init
         self.num_conditions, self.env_extra = self.source.num_conditions, self.source.env_extra
         self.envs, self.horizon, self.expert = self.source.envs, self.source.horizon, self.source.expert

@@ -198,7 +198,8 @@ class PPOAlgorithm(Algorithm):
         # collector.backend (local, process, ray) and collector.fast; the env factory is seeded so that the
         # carrier a collector takes at construction is reproducible
         seed = int(self.cfg.seed)
-        collector = make_collector(self.cfg.collector, self.run.env_factory(seed=seed), self.actor, seed=seed)
+        collector = make_collector(OmegaConf.to_container(self.cfg.collector, resolve=True),
+                                   self.run.env_factory(seed=seed), self.actor, seed=seed)
         # The collector reset its env when it was built, before the seed: without this reset the first
         # episode would start from an unseeded draw and runs with the same seed would differ.
         collector.reset()

@@ -14,9 +14,8 @@ For a seed, the three fast backends yield the same data for the same ``num_worke
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
-
-from omegaconf import DictConfig, OmegaConf
 
 from wnepo.errors import ConfigError
 
@@ -32,7 +31,7 @@ def _get(cfg, key, default=None):
     return cfg.get(key, default) if cfg is not None else default
 
 
-def validate_collector_config(collector: DictConfig) -> None:
+def validate_collector_config(collector: Mapping[str, Any]) -> None:
     """One-line :class:`~wnepo.errors.ConfigError` for a bad ``collector.*`` value."""
     backend = _get(collector, "backend", "local")
     if backend not in BACKENDS:
@@ -53,16 +52,16 @@ def validate_collector_config(collector: DictConfig) -> None:
             raise _config_error(f"collector.ray.{key}={value!r} must be a number >= 0")
 
 
-def ray_options(collector: DictConfig) -> dict:
+def ray_options(collector: Mapping[str, Any]) -> dict:
     """``make_ray_collector`` keyword arguments from ``collector.ray``."""
     ray = _get(collector, "ray", None)
     init = _get(ray, "init", None)
-    init = OmegaConf.to_container(init, resolve=True) if isinstance(init, DictConfig) else dict(init or {})
+    init = dict(init or {})
     return {"init": {k: v for k, v in init.items() if v is not None} or None,
             "num_cpus": float(_get(ray, "num_cpus", 1)), "num_gpus": float(_get(ray, "num_gpus", 0))}
 
 
-def rollout_options(collector: DictConfig | None) -> dict:
+def rollout_options(collector: Mapping[str, Any] | None) -> dict:
     """:func:`~wnepo.collectors.rollouts.controller_rollouts` keyword arguments from the ``collector`` block."""
     if collector is None:
         return {}
@@ -71,13 +70,13 @@ def rollout_options(collector: DictConfig | None) -> dict:
             "num_workers": int(_get(collector, "num_workers", 1)), "ray_options": ray_options(collector)}
 
 
-def make_collector(collector: DictConfig, create_env_fn, policy: Any, *, seed: int,
+def make_collector(collector: Mapping[str, Any], create_env_fn, policy: Any, *, seed: int,
                    frames_per_batch: int | None = None):
     """The seeded collector of ``collector.backend`` for ``policy``; ``frames_per_batch`` defaults to
     ``collector.frames_per_batch``, rounded down to a multiple of ``collector.num_workers``.
 
     Args:
-        collector: the config's ``collector`` block.
+        collector: the config's ``collector`` block as a plain mapping (``OmegaConf.to_container``).
         create_env_fn: a picklable ``() -> env`` of :func:`wnepo.envs.make_env` (ideally seeded with ``seed``,
             so that the carrier a collector takes at construction does not depend on the OS entropy).
         policy: the policy module.
@@ -86,7 +85,7 @@ def make_collector(collector: DictConfig, create_env_fn, policy: Any, *, seed: i
     validate_collector_config(collector)
     backend = _get(collector, "backend", "local")
     workers = int(_get(collector, "num_workers", 1))
-    frames = int(frames_per_batch or collector.frames_per_batch)
+    frames = int(frames_per_batch or collector["frames_per_batch"])
     frames = max(frames - frames % workers, workers)
     if backend == "local" and not _get(collector, "fast", True):
         from torchrl.collectors import Collector, MultiSyncCollector

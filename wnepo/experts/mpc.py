@@ -8,11 +8,12 @@ l = −r of Eq. 26 plus shaping), its settings, and one episode of it on a Torch
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from wnepo.biped_reward import EQ26
@@ -25,9 +26,9 @@ _SETTINGS_KEYS = ("horizon", "iterations", "replan_every", "derivative_skip", "f
                   "planner_model", "action_noise")
 
 
-def settings_from_config(expert: DictConfig) -> tuple[MPCSettings, BipedShaping, dict]:
-    """``(MPCSettings, BipedShaping, init)`` from ``cfg.expert`` (ValueError names a bad key)."""
-    values = OmegaConf.to_container(expert, resolve=True)
+def settings_from_config(values: Mapping[str, Any]) -> tuple[MPCSettings, BipedShaping, dict]:
+    """``(MPCSettings, BipedShaping, init)`` from the ``expert`` group as plain data (``OmegaConf.to_container``
+    of ``cfg.expert``); a ValueError or TypeError names a bad key."""
     settings = MPCSettings(**{k: (tuple(values[k]) if k == "line_search" else values[k])
                               for k in _SETTINGS_KEYS if k in values})
     shaping = BipedShaping(**values.get("shaping", {}))

@@ -31,11 +31,11 @@ import logging
 import os
 import socket
 import uuid
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
 from wnepo.envs.runtime_state import capture_env_state, restore_env_state
@@ -166,7 +166,10 @@ class MPCEpisodeSource:
     """The MPC expert's episodes of a run (module docstring).
 
     Args:
-        cfg: the run's config (``cfg.expert`` is the MPC group, ``cfg.algo.num_conditions`` the conditions).
+        env: the run's ``env`` group as plain data (``name``, ``options``).
+        expert: the ``expert`` group (the MPC expert's settings, ``episodes_per_condition``, ``cache_dir``).
+        num_conditions: the fixed initial conditions (``algo.num_conditions``).
+        seed: the run's seed (the expert's noise).
         run: the run context (its ``make_env``).
 
     Attributes:
@@ -177,22 +180,22 @@ class MPCEpisodeSource:
         computed, cached: how many of them were computed here and how many came from the cache.
     """
 
-    def __init__(self, cfg: DictConfig, run):
+    def __init__(self, env: Mapping[str, Any], expert: Mapping[str, Any], num_conditions: int, seed: int, run):
         from wnepo.experts.mpc import biped_expert, settings_from_config
 
-        self.cfg = cfg
-        self.settings, self.shaping, init = settings_from_config(cfg.expert)
+        self.env_group, self.expert_group = dict(env), dict(expert)
+        self.settings, self.shaping, init = settings_from_config(self.expert_group)
         self.init = (float(init["kp"]), float(init["kd"]))
-        self.num_conditions = int(cfg.algo.num_conditions)
+        self.num_conditions = int(num_conditions)
         self.env_extra = {"num_conditions": self.num_conditions} if self.num_conditions > 4 else {}
         self.envs = [run.make_env(seed_offset=1 + i, condition=i, **self.env_extra)
                      for i in range(self.num_conditions)]
         self.horizon = int(round(self.envs[0].base_env._env._step_limit))
-        self.expert = biped_expert(cfg.env.name, self.settings, self.shaping, env_options=run.env_options,
-                                   kp=self.init[0], kd=self.init[1], seed=int(cfg.seed))
-        limit = cfg.expert.get("episodes_per_condition")
+        self.expert = biped_expert(self.env_group["name"], self.settings, self.shaping, env_options=run.env_options,
+                                   kp=self.init[0], kd=self.init[1], seed=int(seed))
+        limit = self.expert_group.get("episodes_per_condition")
         self.limit = None if limit is None else int(limit)
-        folder = cfg.expert.get("cache_dir")
+        folder = self.expert_group.get("cache_dir")
         self.cache = EpisodeCache(folder) if folder else None
         self.counts = [0] * self.num_conditions
         self.computed = 0
@@ -203,9 +206,8 @@ class MPCEpisodeSource:
         """What, besides the env's and the expert's state, an episode depends on: the env group, the expert
         group without :data:`RUN_KEYS`, the number of conditions and the code."""
         if self._identity is None:
-            expert = {k: v for k, v in OmegaConf.to_container(self.cfg.expert, resolve=True).items()
-                      if k not in RUN_KEYS}
-            self._identity = {"env": OmegaConf.to_container(self.cfg.env, resolve=True), "expert": expert,
+            expert = {k: v for k, v in self.expert_group.items() if k not in RUN_KEYS}
+            self._identity = {"env": self.env_group, "expert": expert,
                               "num_conditions": self.num_conditions, "code": code_hash()}
         return self._identity
 
