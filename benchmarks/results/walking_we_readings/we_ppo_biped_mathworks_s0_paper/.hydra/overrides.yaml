@@ -1,0 +1,5 @@
+- +experiment=paper
+- env=biped_mathworks
+- algo=we_ppo
+- seed=0
+- progress=false

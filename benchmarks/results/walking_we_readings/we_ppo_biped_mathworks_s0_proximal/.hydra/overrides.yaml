@@ -1,0 +1,6 @@
+- +experiment=paper
+- env=biped_mathworks
+- algo=we_ppo
+- seed=0
+- algo.importance_weights=proximal
+- progress=false

@@ -1,0 +1,7 @@
+- +experiment=paper
+- env=biped_mathworks
+- algo=we_ppo
+- seed=0
+- algo.importance_weights=truncated
+- algo.on_policy_fraction=0.5
+- progress=false
