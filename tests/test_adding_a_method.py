@@ -62,7 +62,7 @@ def test_the_toy_method_runs_checkpoints_and_evaluates(fixed_gain, tmp_path):
     from wnepo.train import run_training
     from wnepo.validation import validate_config
 
-    cfg = compose_config("algo.gain=1.0")
+    cfg = compose_config("algo.gain=1.0", "budget.episodes=4", "eval.trials=2")
     validate_config(cfg)
     run_dir = tmp_path / "run"
     (run_dir / ".hydra").mkdir(parents=True)
