@@ -265,7 +265,7 @@ def write_walk(algo, cfg: DictConfig, run_dir: Path, env_options: dict) -> None:
 
 
 @hydra.main(version_base="1.3", config_path="pkg://wnepo.conf", config_name="config")
-def _hydra_main(cfg: DictConfig) -> None:
+def run_app(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
     try:
@@ -287,12 +287,13 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 
 def main() -> None:
-    """Console-script entry point (``wnepo-train``)."""
+    """``python -m wnepo.train [OVERRIDES]``: the command line checked (:func:`wnepo.overrides.preflight`), then
+    the Hydra app (the console script ``wnepo-train`` is :func:`wnepo.launch.train`, which checks first)."""
     from wnepo.overrides import preflight
 
     configure_gl()
     preflight(sys.argv[1:])
-    _hydra_main()
+    run_app()
 
 
 if __name__ == "__main__":

@@ -14,20 +14,39 @@ EXPERT_METHODS = ("ilqg", "gps", "we_gps", "gps_ppo", "wnepo")
 
 
 def validate_config(cfg: DictConfig) -> None:
-    """Checks that must pass before any env is built; each failure names the key and what is allowed."""
-    from wnepo.algos import algo_names, algorithm_for
-    from wnepo.envs import ENV_NAMES
-    from wnepo.schema import check_config
+    """Checks that must pass before any env is built; each failure names the key and what is allowed.
+
+    The run-level checks (:func:`validate_run_config`) come first and import neither torch nor dm_control, so
+    that a mistake there is reported in about a second; then the env's name, the method's own checks and one
+    build of the env (which compiles the model but runs no step)."""
+    validate_run_config(cfg)
+    from wnepo.algos import algorithm_for
+    from wnepo.envs import ENV_NAMES, make_env
+
+    if cfg.env.name not in ENV_NAMES:
+        raise ConfigError(f"env.name={cfg.env.name!r} is unknown; valid: biped, biped_mathworks, or a "
+                          f"dm_control task such as walker-walk (all: {', '.join(ENV_NAMES)})")
+    algorithm_for(cfg).validate_config(cfg)
+    try:
+        make_env(cfg.env.name, **(OmegaConf.to_container(cfg.env.options, resolve=True) or {})).close()
+    except (ValueError, TypeError) as err:
+        raise ConfigError(f"env.options: {err}") from err
+
+
+def validate_run_config(cfg: DictConfig) -> None:
+    """The checks of :func:`validate_config` that need neither torch nor dm_control: ``_target_`` entries, the
+    schema of every group, the method's name, and the run-level keys."""
+    from wnepo.algos import algo_names
+    from wnepo.collectors.backends import validate_collector_config
+    from wnepo.schema import buffer_problem, check_config
 
     check_targets(cfg)
     if cfg.get("algo") is not None and cfg.algo.get("name") not in algo_names():
         raise ConfigError(f"algo.name={cfg.algo.get('name')!r} is unknown; valid: {', '.join(algo_names())}")
     check_config(cfg)
-    if cfg.env.name not in ENV_NAMES:
-        raise ConfigError(f"env.name={cfg.env.name!r} is unknown; valid: biped, biped_mathworks, or a "
-                          f"dm_control task such as walker-walk (all: {', '.join(ENV_NAMES)})")
-    if cfg.algo.name not in algo_names():
-        raise ConfigError(f"algo.name={cfg.algo.name!r} is unknown; valid: {', '.join(algo_names())}")
+    problem = buffer_problem(cfg.buffer) if cfg.get("buffer") is not None else None
+    if problem is not None:
+        raise ConfigError(problem)
     if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool):
         raise ConfigError(f"seed={cfg.seed!r} must be an integer")
     if not isinstance(cfg.budget.episodes, int) or cfg.budget.episodes <= 0:
@@ -39,8 +58,6 @@ def validate_config(cfg: DictConfig) -> None:
         raise ConfigError(f"eval.trials={cfg.eval.trials!r} must be an integer > 0")
     if not isinstance(cfg.collector.frames_per_batch, int) or cfg.collector.frames_per_batch <= 0:
         raise ConfigError(f"collector.frames_per_batch={cfg.collector.frames_per_batch!r} must be an integer > 0")
-    from wnepo.collectors.backends import validate_collector_config
-
     validate_collector_config(OmegaConf.to_container(cfg.collector, resolve=True))  # backend, num_workers, fast, ray
     expert = (cfg.get("expert") or {}).get("name", "lqr")
     if expert != "lqr" and cfg.algo.name not in EXPERT_METHODS:
@@ -65,14 +82,6 @@ def validate_config(cfg: DictConfig) -> None:
                           f"wall-clock limit stops runs at varying points")
     if cfg.logger.backend not in ("csv", "tensorboard", "wandb", "none"):
         raise ConfigError(f"logger.backend={cfg.logger.backend!r} is unknown; valid: csv, tensorboard, wandb, none")
-    algorithm_for(cfg).validate_config(cfg)
-    # Env options are checked by building the dm_control task once: that compiles the model but runs no step.
-    from wnepo.envs import make_env
-
-    try:
-        make_env(cfg.env.name, **(OmegaConf.to_container(cfg.env.options, resolve=True) or {})).close()
-    except (ValueError, TypeError) as err:
-        raise ConfigError(f"env.options: {err}") from err
 
 
 #: Packages whose classes a ``_target_`` in the job config may name. wnepo builds its objects itself and

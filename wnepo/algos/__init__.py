@@ -10,9 +10,20 @@ from __future__ import annotations
 
 import importlib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from wnepo.algos.base import Algorithm, EnvFactory, RunContext
-from wnepo.algos.baselines import ZeroPolicy
+if TYPE_CHECKING:
+    from wnepo.algos.base import Algorithm
+
+#: Names this package re-exports, imported on first use (the registry itself needs no torch, so that the
+#: config checks can name the valid methods before the heavy imports).
+_EXPORTS = {"Algorithm": "base", "EnvFactory": "base", "RunContext": "base", "ZeroPolicy": "baselines"}
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
 
 #: ``algo.name`` -> ``"module:Class"``; classes are imported on first use, so that importing this package does
 #: not import every method (the guided methods' modules import the trajectory side from
@@ -55,6 +66,8 @@ def algorithm_for(cfg) -> type[Algorithm]:
 def build_algorithm(cfg, run_dir: Path, recorder=None, logger=None) -> Algorithm:
     """The algorithm that runs ``cfg`` (:func:`algorithm_for`) with its run context (``recorder``: the run's
     :class:`~wnepo.recording.EpisodeRecorder`, None outside training; ``logger``: a TorchRL logger or None)."""
+    from wnepo.algos.base import RunContext
+
     run = RunContext(cfg=cfg, run_dir=Path(run_dir), recorder=recorder, logger=logger)
     return algorithm_for(cfg)(cfg, run)
 

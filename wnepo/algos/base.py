@@ -20,14 +20,6 @@ from wnepo.envs import make_env
 from wnepo.recording import EpisodeRecorder
 
 
-def buffer_discount_problem(cfg: DictConfig) -> str | None:
-    """One line saying what is wrong with ``buffer.gamma``, or None (null or a number in [0, 1])."""
-    gamma = cfg.buffer.get("gamma") if "buffer" in cfg else None
-    if gamma is None or (isinstance(gamma, (int, float)) and not isinstance(gamma, bool) and 0 <= gamma <= 1):
-        return None
-    return f"buffer.gamma={gamma!r} must be a discount in [0, 1] or null (the method's algo.gamma)"
-
-
 def expert_name(cfg: DictConfig) -> str:
     """``cfg.expert.name`` (``"lqr"`` when the config has no expert group)."""
     expert = cfg.get("expert")

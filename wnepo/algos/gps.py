@@ -34,7 +34,7 @@ import torch
 from omegaconf import DictConfig
 from tensordict import TensorDictBase
 
-from wnepo.algos.base import Algorithm, RunContext, buffer_discount, buffer_discount_problem, expert_name
+from wnepo.algos.base import Algorithm, RunContext, buffer_discount, expert_name
 from wnepo.algos.experts import Expert, make_expert
 from wnepo.algos.ilqg import _config_error, _is_int, _is_number, validate_ilqg_config
 from wnepo.algos.mpc_expert import validate_expert_config
@@ -60,6 +60,7 @@ from wnepo.gps.trainer import (
 from wnepo.plain import dataclasses_from_json, dataclasses_to_json
 from wnepo.recording import open_log
 from wnepo.runfiles import GPS_FIELDS, IMITATION_FIELDS, IterationWriter, controller_row
+from wnepo.schema import buffer_problem
 
 log = logging.getLogger(__name__)
 
@@ -79,7 +80,7 @@ def validate_badmm_config(cfg: DictConfig) -> None:
             raise _config_error(message)
 
     require(b is not None, "algo.badmm is missing: the guided methods need their BADMM settings")
-    problem = buffer_discount_problem(cfg)
+    problem = buffer_problem(cfg.buffer) if "buffer" in cfg else None
     require(problem is None, problem)
     require(b.get("target_form") in TARGET_FORMS,
             f"algo.badmm.target_form={b.get('target_form')!r} is unknown; valid: {', '.join(TARGET_FORMS)}")

@@ -53,11 +53,12 @@ import torch
 from omegaconf import DictConfig
 from tensordict import TensorDictBase
 
-from wnepo.algos.base import RunContext, buffer_discount, buffer_discount_problem
-from wnepo.algos.ppo import LOGGED_LOSS_KEYS, PPOAlgorithm, _is_int, _is_number, _require, validate_ppo_config
+from wnepo.algos.base import RunContext, buffer_discount
+from wnepo.algos.ppo import LOGGED_LOSS_KEYS, PPOAlgorithm, _is_number, _require, validate_ppo_config
 from wnepo.buffers import MASK_KEY, fifo_replay_buffer, weighted_replay_buffer
 from wnepo.buffers.storage import DEFAULT_MAX_TRAJECTORY_LENGTH
 from wnepo.policies import LOG_PROB_KEY
+from wnepo.schema import buffer_problem
 
 #: What the buffer stores of each step: the loss's inputs, and the collector's trajectory ids.
 STORED_KEYS = ("observation", "action", LOG_PROB_KEY, ("next", "observation"), ("next", "reward"),
@@ -82,27 +83,14 @@ def validate_we_ppo_config(cfg: DictConfig) -> None:
     validate_ppo_config(cfg)
     algo, buffer = cfg.algo, cfg.buffer
     name = algo.get("name", "we_ppo")
-    _require(buffer.get("kind") in ("weighted", "fifo"),
-             f"buffer.kind={buffer.get('kind')!r} is unknown for {name}; valid: weighted, fifo")
+    problem = buffer_problem(buffer)
+    _require(problem is None, problem)
     samplers = ("slice", "score") if buffer.kind == "weighted" else ("slice",)
     _require(buffer.get("sampler") in samplers,
              f"buffer.sampler={buffer.get('sampler')!r} cannot give {name} contiguous sequences; valid: "
              f"{', '.join(samplers)}")
-    slice_len = buffer.get("slice_len")
-    _require(_is_int(slice_len) and slice_len > 0, f"buffer.slice_len={slice_len!r} must be an integer > 0")
-    _require(algo.mini_batch_size % slice_len == 0,
-             f"algo.mini_batch_size={algo.mini_batch_size} must be a multiple of buffer.slice_len={slice_len}")
-    if buffer.kind == "weighted":
-        problem = buffer_discount_problem(cfg)
-        _require(problem is None, problem)
-        capacity = buffer.get("capacity")
-        _require(_is_int(capacity) and capacity > 0, f"buffer.capacity={capacity!r} must be an integer > 0")
-        most = buffer.get("max_transitions")
-        _require(most is None or (_is_int(most) and most > 0),
-                 f"buffer.max_transitions={most!r} must be an integer > 0 or null")
-    else:
-        most = buffer.get("capacity_transitions")
-        _require(_is_int(most) and most > 0, f"buffer.capacity_transitions={most!r} must be an integer > 0")
+    _require(algo.mini_batch_size % buffer.slice_len == 0,
+             f"algo.mini_batch_size={algo.mini_batch_size} must be a multiple of buffer.slice_len={buffer.slice_len}")
     held = buffer_capacity_transitions(buffer)
     _require(algo.mini_batch_size <= held,
              f"algo.mini_batch_size={algo.mini_batch_size} is larger than the buffer can ever hold ({held} "

@@ -20,11 +20,20 @@ Example:
     (torch.Size([5]), torch.Size([5, 1]))
 """
 
-from wnepo.collectors.backends import BACKENDS, make_collector, validate_collector_config
-from wnepo.collectors.fast import FastCollector
-from wnepo.collectors.process import ProcessCollector
-from wnepo.collectors.rollouts import controller_rollouts, fast_rollout
-from wnepo.collectors.stepper import EnvStepper
+import importlib
+
+#: Public name -> the module that defines it; imported on first use, so that the config checks of
+#: :mod:`wnepo.collectors.backends` run without importing torch.
+_EXPORTS = {"BACKENDS": "backends", "make_collector": "backends", "validate_collector_config": "backends",
+            "FastCollector": "fast", "ProcessCollector": "process", "controller_rollouts": "rollouts",
+            "fast_rollout": "rollouts", "EnvStepper": "stepper"}
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+
 
 __all__ = ["BACKENDS", "EnvStepper", "FastCollector", "ProcessCollector", "controller_rollouts", "fast_rollout",
            "make_collector", "validate_collector_config"]
