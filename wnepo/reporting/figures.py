@@ -146,7 +146,15 @@ def plot_fig4(methods: list[MethodSummary | RunSeries], path: Path, title: str |
     plt = _pyplot()
     colors = _colors([m.algo for m in methods])
     many = sum(len(m.runs) > 0 for m in with_iterations) > 1
-    fig, axes = plt.subplots(2, 1, figsize=(12 if many else 8, 6.4), sharex=True)
+    if many:  # the legend (an entry per method and line kind) gets a column of its own beside the panels
+        fig = plt.figure(figsize=(13, 6.4))
+        grid = fig.add_gridspec(2, 2, width_ratios=(1.5, 1.0))
+        axes = [fig.add_subplot(grid[0, 0])]
+        axes.append(fig.add_subplot(grid[1, 0], sharex=axes[0]))
+        legend_ax = fig.add_subplot(grid[:, 1])
+        legend_ax.set_axis_off()
+    else:
+        fig, axes = plt.subplots(2, 1, figsize=(8, 6.4), sharex=True)
     drawn = False
     for ax, (ylabel, *columns) in zip(axes, FIG4_PANELS, strict=True):
         for m in with_iterations:
@@ -169,8 +177,10 @@ def plot_fig4(methods: list[MethodSummary | RunSeries], path: Path, title: str |
     axes[-1].set_xlabel("iteration k")
     axes[-1].xaxis.set_major_locator(plt.MaxNLocator(integer=True))
     axes[0].set_title(heading)
-    if many:  # one entry per method and line kind: beside the panels, not over the curves
-        axes[0].legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    if many:
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.set_size_inches(13, max(6.4, 0.2 * len(labels) + 1.0))
+        legend_ax.legend(handles, labels, loc="center left", fontsize="x-small", frameon=False)
     else:
         axes[0].legend(fontsize="small")
     save_figure(fig, path)
