@@ -1,0 +1,4 @@
+- +experiment=paper
+- env=biped
+- algo=we_ppo
+- seed=0
