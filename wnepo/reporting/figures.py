@@ -135,6 +135,18 @@ class RunSeries:
     runs: list[Run]
 
 
+def _band_of_curves(ax, per_run: list[dict[float, float]], color, text: str, linestyle: str = "-",
+                    marker: str | None = None) -> None:
+    """:func:`_band` of curves given as ``{x: y}``, on the union of their x (NaN where a curve has none)."""
+    grid = np.array(sorted(set().union(*per_run)))
+    _band(ax, grid, [np.array([c.get(x, np.nan) for x in grid]) for c in per_run], color, text, linestyle, marker)
+
+
+def _imitation_curve(run: Run, iteration: float | None) -> dict[float, float]:
+    """``{epoch: rmse}`` of ``run``'s imitation at ``iteration`` (empty where it has none)."""
+    return _by_key([r for r in run.imitation or [] if number(r["iteration"]) == iteration], "epoch", "rmse")
+
+
 def plot_fig4(methods: list[MethodSummary | RunSeries], path: Path, title: str | None = None) -> str:
     """Return (top) and distance (bottom) per iteration, mean ± std over seeds: the controllers' training
     rollouts (solid), the policy's noise-free rollouts (dashed) and the controllers' noise-free rollouts
@@ -164,10 +176,8 @@ def plot_fig4(methods: list[MethodSummary | RunSeries], path: Path, title: str |
                 per_run = [c for c in per_run if c]
                 if not per_run:
                     continue
-                grid = np.array(sorted(set().union(*per_run)))
-                curves = [np.array([c.get(x, np.nan) for x in grid]) for c in per_run]
-                _band(ax, grid, curves, colors[m.algo], f"{label(m.algo)} {suffix} (n={len(per_run)})", style,
-                      _variant_marker(m.algo, "o"))
+                _band_of_curves(ax, per_run, colors[m.algo], f"{label(m.algo)} {suffix} (n={len(per_run)})", style,
+                                _variant_marker(m.algo, "o"))
                 drawn = True
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
@@ -204,32 +214,20 @@ def plot_fig5(methods: list[MethodSummary | RunSeries], path: Path, iteration: i
     for m in with_imitation:
         iterations_of = [{i for i in (number(r["iteration"]) for r in run.imitation or []) if math.isfinite(i)}
                          for run in m.runs]
-        if every_iteration:
+        if every_iteration:  # one series per iteration, every run at that iteration
             chosen_all = sorted(set().union(*iterations_of))
             cmap = plt.get_cmap("viridis")
-            for j, chosen in enumerate(chosen_all):
-                per_run = [_by_key([r for r in run.imitation or [] if number(r["iteration"]) == chosen], "epoch",
-                                   "rmse") for run in m.runs]
-                per_run = [c for c in per_run if c]
-                if per_run:
-                    grid = np.array(sorted(set().union(*per_run)))
-                    _band(ax, grid, [np.array([c.get(x, np.nan) for x in grid]) for c in per_run],
-                          cmap(j / max(len(chosen_all) - 1, 1)), f"{label(m.algo)} iteration {int(chosen)}",
-                          _variant_line(m.algo), _variant_marker(m.algo, "o"))
-                    drawn = True
-            continue
-        per_run = []
-        for run, iterations in zip(m.runs, iterations_of, strict=True):
-            chosen = iteration if iteration is not None else (max(iterations) if iterations else None)
-            curve = _by_key([r for r in run.imitation or [] if number(r["iteration"]) == chosen], "epoch", "rmse")
-            if curve:
-                per_run.append(curve)
-        if not per_run:
-            continue
-        grid = np.array(sorted(set().union(*per_run)))
-        _band(ax, grid, [np.array([c.get(x, np.nan) for x in grid]) for c in per_run], colors[m.algo],
-              f"{label(m.algo)} (n={len(per_run)})", _variant_line(m.algo), _variant_marker(m.algo, "o"))
-        drawn = True
+            series = [([k] * len(m.runs), cmap(j / max(len(chosen_all) - 1, 1)), f"iteration {int(k)}")
+                      for j, k in enumerate(chosen_all)]
+        else:  # one series, each run at the asked iteration or its last
+            chosen = [iteration if iteration is not None else (max(its) if its else None) for its in iterations_of]
+            series = [(chosen, colors[m.algo], None)]
+        for chosen, color, name in series:
+            per_run = [c for c in (_imitation_curve(run, k) for run, k in zip(m.runs, chosen, strict=True)) if c]
+            if per_run:
+                text = f"{label(m.algo)} {name}" if name else f"{label(m.algo)} (n={len(per_run)})"
+                _band_of_curves(ax, per_run, color, text, _variant_line(m.algo), _variant_marker(m.algo, "o"))
+                drawn = True
     if not drawn:
         plt.close(fig)
         return _placeholder(path, heading, f"imitation.csv has no rows at {which}")
