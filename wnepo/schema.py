@@ -34,7 +34,7 @@ from typing import Any
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from wnepo.errors import ConfigError
+from wnepo.errors import ConfigError, is_int, is_number
 
 
 @dataclass
@@ -239,10 +239,6 @@ def _error(message: str) -> Exception:
     return ConfigError(message)
 
 
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
 def buffer_problem(buffer: Any) -> str | None:
     """One line saying what is wrong with the ``buffer`` group's values, or None: its kind, sizes and discount
     (what a method may add, e.g. which samplers it can use, the method checks itself). ``buffer`` is the group
@@ -251,19 +247,19 @@ def buffer_problem(buffer: Any) -> str | None:
     if kind not in ("weighted", "fifo"):
         return f"buffer.kind={kind!r} is unknown; valid: weighted, fifo"
     slice_len = buffer.get("slice_len")
-    if not (_is_int(slice_len) and slice_len > 0):
+    if not (is_int(slice_len) and slice_len > 0):
         return f"buffer.slice_len={slice_len!r} must be an integer > 0"
     if kind == "fifo":
         most = buffer.get("capacity_transitions")
-        return None if _is_int(most) and most > 0 else f"buffer.capacity_transitions={most!r} must be an integer > 0"
+        return None if is_int(most) and most > 0 else f"buffer.capacity_transitions={most!r} must be an integer > 0"
     capacity = buffer.get("capacity")
-    if not (_is_int(capacity) and capacity > 0):
+    if not (is_int(capacity) and capacity > 0):
         return f"buffer.capacity={capacity!r} must be an integer > 0"
     most = buffer.get("max_transitions")
-    if not (most is None or (_is_int(most) and most > 0)):
+    if not (most is None or (is_int(most) and most > 0)):
         return f"buffer.max_transitions={most!r} must be an integer > 0 or null"
     gamma = buffer.get("gamma")
-    if not (gamma is None or (isinstance(gamma, int | float) and not isinstance(gamma, bool) and 0 <= gamma <= 1)):
+    if not (gamma is None or (is_number(gamma) and 0 <= gamma <= 1)):
         return f"buffer.gamma={gamma!r} must be a discount in [0, 1] or null (the method's algo.gamma)"
     return None
 

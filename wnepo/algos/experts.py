@@ -23,6 +23,8 @@ from tensordict import TensorDictBase
 
 from wnepo.algos.base import RunContext, expert_name
 from wnepo.algos.ilqg import ControllerSetup
+from wnepo.errors import ConfigError, is_int, require
+from wnepo.experts.mpc import settings_from_config
 from wnepo.experts.mpc_source import MPCEpisodeSource
 from wnepo.gps.expert_imitation import ExpertImitationTrainer, with_expert_keys
 from wnepo.gps.trainer import BADMMSettings, BADMMTrainer
@@ -49,6 +51,10 @@ class Expert(Protocol):
     horizon: int
     episodes_per_iteration: int
     trainer: Any
+
+    @classmethod
+    def validate_config(cls, cfg: DictConfig) -> None:
+        """The expert's own config checks (a :class:`~wnepo.errors.ConfigError` line each), before any env."""
 
     def make_trainer(self, settings: BADMMSettings, actor, buffer, **common) -> Any:
         """Builds (and keeps) the trainer that imitates this expert with ``actor`` on ``buffer``."""
@@ -81,6 +87,10 @@ class LQRExpert:
         self.horizon = self.setup.horizon
         self.episodes_per_iteration = self.num_conditions * int(cfg.algo.samples_per_condition)
         self.trainer: BADMMTrainer | None = None
+
+    @classmethod
+    def validate_config(cls, cfg: DictConfig) -> None:
+        """Nothing beyond the iLQG keys, which every guided method checks itself."""
 
     def make_trainer(self, settings: BADMMSettings, actor, buffer, **common) -> BADMMTrainer:
         self.trainer = BADMMTrainer(settings, self.setup.trainer, self.setup.envs, actor, buffer,
@@ -117,6 +127,26 @@ class MPCExpertGuide:
         self.episodes_per_iteration = self.num_conditions
         self.trainer: ExpertImitationTrainer | None = None
 
+    @classmethod
+    def validate_config(cls, cfg: DictConfig) -> None:
+        """The checks of ``expert=mpc``, shared by every method that uses it (``algo=ilqg expert=mpc`` too)."""
+        from wnepo.envs.factory import BIPED_ENVS
+
+        if cfg.env.name not in BIPED_ENVS:
+            raise ConfigError(f"env.name={cfg.env.name!r}: expert=mpc needs a biped env ({', '.join(BIPED_ENVS)})")
+        n = cfg.algo.get("num_conditions")
+        require(is_int(n) and n >= 1, f"algo.num_conditions={n!r} must be an integer >= 1")
+        for key in ("episodes_per_condition", "eval_trials"):
+            v = cfg.expert.get(key)
+            require(v is None or (is_int(v) and v >= 1), f"expert.{key}={v!r} must be an integer >= 1 or null")
+        folder = cfg.expert.get("cache_dir")
+        require(folder is None or (isinstance(folder, str) and folder),
+                f"expert.cache_dir={folder!r} must be a folder path or null")
+        try:
+            settings_from_config(OmegaConf.to_container(cfg.expert, resolve=True))
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"expert: {err}") from err
+
     def make_trainer(self, settings: BADMMSettings, actor, buffer, **common) -> ExpertImitationTrainer:
         self.trainer = ExpertImitationTrainer(settings, self.source, actor, buffer, **common)
         return self.trainer
@@ -149,13 +179,17 @@ def mpc_episode_source(cfg: DictConfig, run: RunContext) -> MPCEpisodeSource:
 EXPERTS: dict[str, type] = {"lqr": LQRExpert, "mpc": MPCExpertGuide}
 
 
-def make_expert(cfg: DictConfig, run: RunContext) -> Expert:
-    """The expert named by ``cfg.expert.name`` (``lqr`` without an expert group)."""
+def expert_class(cfg: DictConfig) -> type:
+    """The class of the expert named by ``cfg.expert.name`` (``lqr`` without an expert group)."""
     name = expert_name(cfg)
-    try:
-        return EXPERTS[name](cfg, run)
-    except KeyError:
-        raise ValueError(f"expert.name={name!r} is unknown; valid: {', '.join(EXPERTS)}") from None
+    if name not in EXPERTS:
+        raise ConfigError(f"expert.name={name!r} is unknown; valid: {', '.join(EXPERTS)}")
+    return EXPERTS[name]
 
 
-__all__ = ["EXPERTS", "Expert", "LQRExpert", "MPCExpertGuide", "make_expert", "mpc_episode_source"]
+def make_expert(cfg: DictConfig, run: RunContext) -> Expert:
+    """The expert named by ``cfg.expert.name`` (``lqr`` without an expert group), built for the run."""
+    return expert_class(cfg)(cfg, run)
+
+
+__all__ = ["EXPERTS", "Expert", "LQRExpert", "MPCExpertGuide", "expert_class", "make_expert", "mpc_episode_source"]

@@ -34,10 +34,9 @@ import torch
 from omegaconf import DictConfig
 from tensordict import TensorDictBase
 
-from wnepo.algos.base import Algorithm, RunContext, buffer_discount, expert_name
-from wnepo.algos.experts import Expert, make_expert
-from wnepo.algos.ilqg import _config_error, _is_int, _is_number, validate_ilqg_config
-from wnepo.algos.mpc_expert import validate_expert_config
+from wnepo.algos.base import Algorithm, RunContext, buffer_discount
+from wnepo.algos.experts import Expert, expert_class, make_expert
+from wnepo.algos.ilqg import validate_ilqg_config
 from wnepo.algos.ppo import PPOAlgorithm, build_actor, validate_ppo_config
 from wnepo.algos.ppo_weighted import buffer_capacity_transitions
 from wnepo.buffers import (
@@ -49,6 +48,7 @@ from wnepo.buffers import (
     fifo_replay_buffer,
     weighted_replay_buffer,
 )
+from wnepo.errors import ConfigError, is_int, is_number, require
 from wnepo.gps.badmm import NU_SCHEDULES, TARGET_FORMS
 from wnepo.gps.trainer import (
     BUFFER_KEYS,
@@ -67,17 +67,13 @@ log = logging.getLogger(__name__)
 #: ``results.json``'s switch entries of a run that never left the imitation phase.
 NO_SWITCH = {"switch_episode": None, "switch_reason": None, "switch_iteration": None}
 
+
 def validate_badmm_config(cfg: DictConfig) -> None:
     """The checks of the BADMM keys (``algo.badmm``), the iLQG keys and the actor's, and the expert's
     (``expert=mpc``); one line per failure."""
     validate_ilqg_config(cfg)
-    if expert_name(cfg) == "mpc":
-        validate_expert_config(cfg)
+    expert_class(cfg).validate_config(cfg)
     b = cfg.algo.get("badmm")
-
-    def require(ok, message):
-        if not ok:
-            raise _config_error(message)
 
     require(b is not None, "algo.badmm is missing: the guided methods need their BADMM settings")
     problem = buffer_problem(cfg.buffer) if "buffer" in cfg else None
@@ -87,17 +83,17 @@ def validate_badmm_config(cfg: DictConfig) -> None:
     require(b.get("nu_schedule") in NU_SCHEDULES,
             f"algo.badmm.nu_schedule={b.get('nu_schedule')!r} is unknown; valid: {', '.join(NU_SCHEDULES)}")
     for key in ("dual_rate", "ent_reg", "policy_weight_decay"):
-        require(_is_number(b.get(key)) and b.get(key) >= 0, f"algo.badmm.{key}={b.get(key)!r} must be a number >= 0")
+        require(is_number(b.get(key)) and b.get(key) >= 0, f"algo.badmm.{key}={b.get(key)!r} must be a number >= 0")
     for key in ("init_nu", "policy_lr", "nu_increase", "nu_decrease", "min_nu", "max_nu", "regularization"):
-        require(_is_number(b.get(key)) and b.get(key) > 0, f"algo.badmm.{key}={b.get(key)!r} must be a number > 0")
+        require(is_number(b.get(key)) and b.get(key) > 0, f"algo.badmm.{key}={b.get(key)!r} must be a number > 0")
     require(b.min_nu <= b.init_nu <= b.max_nu,
             f"algo.badmm.init_nu={b.init_nu!r} must lie in [min_nu, max_nu] = [{b.min_nu}, {b.max_nu}]")
     for key in ("policy_epochs", "policy_batch_size"):
-        require(_is_int(b.get(key)) and b.get(key) > 0, f"algo.badmm.{key}={b.get(key)!r} must be an integer > 0")
+        require(is_int(b.get(key)) and b.get(key) > 0, f"algo.badmm.{key}={b.get(key)!r} must be an integer > 0")
     for key in ("dual_precondition", "policy_prior", "evaluate_policy"):
         require(isinstance(b.get(key), bool), f"algo.badmm.{key}={b.get(key)!r} must be true or false")
     frac = cfg.algo.get("max_imitation_fraction")
-    require(frac is None or (_is_number(frac) and 0 < frac <= 1),
+    require(frac is None or (is_number(frac) and 0 < frac <= 1),
             f"algo.max_imitation_fraction={frac!r} must be a number in (0, 1] or null")
 
 
@@ -214,8 +210,8 @@ class Guidance:
         self.cfg, self.run = cfg, run
         self.algorithm = algorithm
         self.expert: Expert = make_expert(cfg, run)
-        self.num_conditions, env_extra, self.horizon = self.expert.num_conditions, self.expert.env_extra, \
-            self.expert.horizon
+        self.num_conditions, self.horizon = self.expert.num_conditions, self.expert.horizon
+        env_extra = self.expert.env_extra
         a = cfg.algo
         use_norm = bool(a.obs_norm.enabled) if a.get("obs_norm") is not None else False
         policy_envs = None
@@ -392,8 +388,8 @@ class GPSAlgorithm(Algorithm):
     def validate_config(cls, cfg: DictConfig) -> None:
         validate_badmm_config(cfg)
         if cls.weighted and cfg.buffer.get("kind") != "weighted":
-            raise _config_error(f"buffer.kind={cfg.buffer.get('kind')!r}: algo={cfg.algo.name} trains on the "
-                                f"weighted buffer; use buffer=weighted (or algo=gps for the FIFO buffer)")
+            raise ConfigError(f"buffer.kind={cfg.buffer.get('kind')!r}: algo={cfg.algo.name} trains on the "
+                              f"weighted buffer; use buffer=weighted (or algo=gps for the FIFO buffer)")
 
     @property
     def run_label(self) -> str:

@@ -29,7 +29,7 @@ from wnepo.collectors.backends import rollout_options
 from wnepo.control.biped_cost import BipedCost, BipedShaping
 from wnepo.control.mujoco_dynamics import ControlStepModel
 from wnepo.envs.runtime_state import capture_env_state, restore_env_state
-from wnepo.errors import ConfigError
+from wnepo.errors import ConfigError, is_int, is_number, require
 from wnepo.experts.ilqg import ILQGSettings, ILQGTrainer, IterationLog, pd_stance_controller
 from wnepo.plain import dataclasses_from_json, dataclasses_to_json
 from wnepo.runfiles import ILQG_FIELDS, IterationWriter, controller_row
@@ -46,18 +46,6 @@ EXPERT_ALGORITHMS = {"mpc": "wnepo.algos.mpc_expert:MPCExpertAlgorithm"}
 def _plain(section) -> dict | None:
     """A config block as plain data (the layers below ``algos`` take no ``DictConfig``)."""
     return None if section is None else OmegaConf.to_container(section, resolve=True)
-
-
-def _config_error(message: str) -> Exception:
-    return ConfigError(message)
-
-
-def _is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool)
 
 
 def settings_from_config(cfg: DictConfig) -> ILQGSettings:
@@ -94,63 +82,58 @@ def validate_ilqg_config(cfg: DictConfig) -> None:
 
     a = cfg.algo
 
-    def require(ok, message):
-        if not ok:
-            raise _config_error(message)
-
     require(cfg.env.name in BIPED_ENVS,
             f"env.name={cfg.env.name!r}: algo={a.name} needs a biped env ({', '.join(BIPED_ENVS)}), whose "
             f"condition= option pins the initial states")
     for key, low in (("num_conditions", 1), ("samples_per_condition", 2), ("inner_updates", 1),
                      ("min_alive_samples", 1)):
-        require(_is_int(a.get(key)) and a.get(key) >= low, f"algo.{key}={a.get(key)!r} must be an integer >= {low}")
+        require(is_int(a.get(key)) and a.get(key) >= low, f"algo.{key}={a.get(key)!r} must be an integer >= {low}")
     its = a.get("iterations")
-    require(its is None or (_is_int(its) and its > 0), f"algo.iterations={its!r} must be an integer > 0 or null")
+    require(its is None or (is_int(its) and its > 0), f"algo.iterations={its!r} must be an integer > 0 or null")
     for key in ("kl_step", "regularization"):
-        require(_is_number(a.get(key)) and a.get(key) > 0, f"algo.{key}={a.get(key)!r} must be a number > 0")
+        require(is_number(a.get(key)) and a.get(key) > 0, f"algo.{key}={a.get(key)!r} must be a number > 0")
     lo, hi = a.get("min_step_mult"), a.get("max_step_mult")
-    require(_is_number(lo) and _is_number(hi) and 0 < lo <= 1 <= hi,
+    require(is_number(lo) and is_number(hi) and 0 < lo <= 1 <= hi,
             f"algo.min_step_mult={lo!r}, algo.max_step_mult={hi!r} must satisfy 0 < min <= 1 <= max")
     lo, hi = a.get("min_eta"), a.get("max_eta")
-    require(_is_number(lo) and _is_number(hi) and 0 < lo < 1 < hi,
+    require(is_number(lo) and is_number(hi) and 0 < lo < 1 < hi,
             f"algo.min_eta={lo!r}, algo.max_eta={hi!r} must satisfy 0 < min_eta < 1 < max_eta")
     require(a.get("step_rule") in ("laplace", "mc"),
             f"algo.step_rule={a.get('step_rule')!r} is unknown; valid: laplace, mc")
     tol = a.get("converge_tol")
-    require(_is_number(tol) and tol >= 0, f"algo.converge_tol={tol!r} must be a number >= 0")
+    require(is_number(tol) and tol >= 0, f"algo.converge_tol={tol!r} must be a number >= 0")
     control = cfg.get("control")
     require(control is not None and control.get("dynamics") in ("fitted", "mujoco"),
             f"control.dynamics={None if control is None else control.get('dynamics')!r} is unknown; "
             f"valid: fitted, mujoco")
     for key in ("fd_eps", "noise_floor"):
-        require(_is_number(control.get(key)) and control.get(key) > 0,
+        require(is_number(control.get(key)) and control.get(key) > 0,
                 f"control.{key}={control.get(key)!r} must be a number > 0")
     require(isinstance(control.get("fd_centered"), bool),
             f"control.fd_centered={control.get('fd_centered')!r} must be true or false")
     threads = control.get("fd_threads")
-    require(_is_int(threads) and threads >= 1, f"control.fd_threads={threads!r} must be an integer >= 1")
+    require(is_int(threads) and threads >= 1, f"control.fd_threads={threads!r} must be an integer >= 1")
     prior = a.get("prior")
     for key in ("max_clusters", "min_samples_per_cluster", "max_samples", "max_iterations"):
         v = prior.get(key)
-        require(_is_int(v) and v >= 1, f"algo.prior.{key}={v!r} must be an integer >= 1")
-    require(_is_number(prior.get("strength")) and prior.get("strength") > 0,
+        require(is_int(v) and v >= 1, f"algo.prior.{key}={v!r} must be an integer >= 1")
+    require(is_number(prior.get("strength")) and prior.get("strength") > 0,
             f"algo.prior.strength={prior.get('strength')!r} must be a number > 0")
     init = a.get("init")
     for key in ("kp", "kd"):
-        require(_is_number(init.get(key)) and init.get(key) >= 0, f"algo.init.{key}={init.get(key)!r} must be >= 0")
-    require(_is_number(init.get("std")) and init.get("std") > 0, f"algo.init.std={init.get('std')!r} must be > 0")
+        require(is_number(init.get(key)) and init.get(key) >= 0, f"algo.init.{key}={init.get(key)!r} must be >= 0")
+    require(is_number(init.get("std")) and init.get("std") > 0, f"algo.init.std={init.get('std')!r} must be > 0")
     try:
         BipedShaping(**OmegaConf.to_container(a.shaping, resolve=True))
     except (TypeError, ValueError) as err:
-        raise _config_error(f"algo.shaping: {err}") from err
+        raise ConfigError(f"algo.shaping: {err}") from err
     threads = a.get("torch_threads")
-    require(threads is None or (_is_int(threads) and threads > 0),
+    require(threads is None or (is_int(threads) and threads > 0),
             f"algo.torch_threads={threads!r} must be an integer > 0 or null")
     need = a.num_conditions * a.samples_per_condition
     require(cfg.budget.episodes >= need,
             f"budget.episodes={cfg.budget.episodes} cannot hold one iteration of algo.num_conditions="
             f"{a.num_conditions} x algo.samples_per_condition={a.samples_per_condition} = {need} episodes")
-
 
 
 @dataclass

@@ -23,39 +23,18 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from wnepo.algos.base import Algorithm, RunContext
-from wnepo.algos.experts import mpc_episode_source
+from wnepo.algos.experts import MPCExpertGuide, mpc_episode_source
 from wnepo.control import LinearGaussianController
 from wnepo.control.mpc import MPCExpert, MPCPolicy
 from wnepo.errors import ConfigError
-from wnepo.experts.mpc import EpisodeReport, biped_expert, settings_from_config
+from wnepo.experts.mpc import EpisodeReport, biped_expert
 from wnepo.experts.mpc_source import controller_from_episode
 from wnepo.runfiles import ITERATIONS_FIELDS, MPC_FIELDS, IterationWriter
 
 log = logging.getLogger(__name__)
-
-def validate_expert_config(cfg: DictConfig) -> None:
-    """The checks of ``expert=mpc`` shared by every method that uses it; one line per failure."""
-    from wnepo.envs.factory import BIPED_ENVS
-
-    if cfg.env.name not in BIPED_ENVS:
-        raise ConfigError(f"env.name={cfg.env.name!r}: expert=mpc needs a biped env ({', '.join(BIPED_ENVS)})")
-    n = cfg.algo.get("num_conditions")
-    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
-        raise ConfigError(f"algo.num_conditions={n!r} must be an integer >= 1")
-    for key in ("episodes_per_condition", "eval_trials"):
-        v = cfg.expert.get(key)
-        if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
-            raise ConfigError(f"expert.{key}={v!r} must be an integer >= 1 or null")
-    folder = cfg.expert.get("cache_dir")
-    if folder is not None and (not isinstance(folder, str) or not folder):
-        raise ConfigError(f"expert.cache_dir={folder!r} must be a folder path or null")
-    try:
-        settings_from_config(OmegaConf.to_container(cfg.expert, resolve=True))
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"expert: {err}") from err
 
 
 class MPCExpertAlgorithm(Algorithm):
@@ -70,7 +49,7 @@ class MPCExpertAlgorithm(Algorithm):
     @classmethod
     def validate_config(cls, cfg: DictConfig) -> None:
 
-        validate_expert_config(cfg)
+        MPCExpertGuide.validate_config(cfg)
         its = cfg.algo.get("iterations")
         if its is not None and (not isinstance(its, int) or isinstance(its, bool) or its < 1):
             raise ConfigError(f"algo.iterations={its!r} must be an integer > 0 or null")

@@ -25,7 +25,6 @@ The config keys and their defaults are in ``conf/algo/ppo.yaml``; the defaults t
 from __future__ import annotations
 
 import time
-from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -35,7 +34,7 @@ from torchrl.objectives.value import GAE
 
 from wnepo.algos.base import Algorithm, RunContext
 from wnepo.checkpoint.collector_state import collector_state, restore_collector_state
-from wnepo.errors import ConfigError
+from wnepo.errors import is_int, is_number, require
 from wnepo.faults import FaultCounter
 from wnepo.policies import LOG_PROB_KEY, GaussianActor, ObservationNormalizer, make_critic
 
@@ -44,73 +43,56 @@ LOGGED_LOSS_KEYS = ("loss_objective", "loss_critic", "loss_entropy", "entropy", 
                     "explained_variance", "mean_ratio")
 
 
-def _config_error(message: str) -> Exception:
-    return ConfigError(message)
-
-
-def _require(condition: bool, message: str) -> None:
-    if not condition:
-        raise _config_error(message)
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
 def validate_ppo_config(cfg: DictConfig) -> None:
     """The checks shared by ``ppo`` and ``we_ppo``; each failure is one line naming the key."""
     algo = cfg.algo
     for key in ("lr_actor", "lr_critic"):
         value = algo.get(key)
-        _require(_is_number(value) and value > 0, f"algo.{key}={value!r} must be a number > 0")
+        require(is_number(value) and value > 0, f"algo.{key}={value!r} must be a number > 0")
     for key in ("epochs", "mini_batch_size", "episodes_per_iteration"):
         value = algo.get(key)
-        _require(_is_int(value) and value > 0, f"algo.{key}={value!r} must be an integer > 0")
+        require(is_int(value) and value > 0, f"algo.{key}={value!r} must be an integer > 0")
     steps = algo.get("steps_per_iteration")
-    _require(_is_int(steps) and steps >= 0, f"algo.steps_per_iteration={steps!r} must be an integer >= 0")
+    require(is_int(steps) and steps >= 0, f"algo.steps_per_iteration={steps!r} must be an integer >= 0")
     clip = algo.get("clip_epsilon")
-    _require(_is_number(clip) and 0 < clip < 1, f"algo.clip_epsilon={clip!r} must be in (0, 1)")
+    require(is_number(clip) and 0 < clip < 1, f"algo.clip_epsilon={clip!r} must be in (0, 1)")
     for key in ("gamma", "gae_lambda"):
         value = algo.get(key)
-        _require(_is_number(value) and 0 <= value <= 1, f"algo.{key}={value!r} must be in [0, 1]")
+        require(is_number(value) and 0 <= value <= 1, f"algo.{key}={value!r} must be in [0, 1]")
     for key in ("entropy_coeff", "max_grad_norm"):
         value = algo.get(key)
-        _require(value is None or (_is_number(value) and value >= 0),
+        require(value is None or (is_number(value) and value >= 0),
                  f"algo.{key}={value!r} must be a number >= 0 or null")
     scale = algo.get("reward_scale")
-    _require(_is_number(scale) and scale > 0, f"algo.reward_scale={scale!r} must be a number > 0")
-    _require(algo.get("critic_loss") in ("l2", "l1", "smooth_l1"),
+    require(is_number(scale) and scale > 0, f"algo.reward_scale={scale!r} must be a number > 0")
+    require(algo.get("critic_loss") in ("l2", "l1", "smooth_l1"),
              f"algo.critic_loss={algo.get('critic_loss')!r} is unknown; valid: l2, l1, smooth_l1")
     for net in ("actor", "critic"):
         sizes = OmegaConf.to_container(algo[net].hidden_sizes) if algo[net].get("hidden_sizes") else None
-        _require(isinstance(sizes, list) and len(sizes) > 0 and all(_is_int(h) and h > 0 for h in sizes),
+        require(isinstance(sizes, list) and len(sizes) > 0 and all(is_int(h) and h > 0 for h in sizes),
                  f"algo.{net}.hidden_sizes={sizes!r} must be a non-empty list of positive integers")
-        _require(algo[net].get("activation") in ("tanh", "relu", "elu"),
+        require(algo[net].get("activation") in ("tanh", "relu", "elu"),
                  f"algo.{net}.activation={algo[net].get('activation')!r} is unknown; valid: tanh, relu, elu")
     std = {k: algo.actor.get(k) for k in ("init_std", "min_std", "max_std")}
-    _require(all(_is_number(v) for v in std.values()) and 0 < std["min_std"] <= std["init_std"] <= std["max_std"],
+    require(all(is_number(v) for v in std.values()) and 0 < std["min_std"] <= std["init_std"] <= std["max_std"],
              f"algo.actor std bounds must satisfy 0 < min_std <= init_std <= max_std, got {std}")
     obs_clip = algo.obs_norm.get("clip")
-    _require(_is_number(obs_clip) and obs_clip > 0, f"algo.obs_norm.clip={obs_clip!r} must be a number > 0")
+    require(is_number(obs_clip) and obs_clip > 0, f"algo.obs_norm.clip={obs_clip!r} must be a number > 0")
     limit = algo.get("time_limit_s")
-    _require(limit is None or (_is_number(limit) and limit > 0),
+    require(limit is None or (is_number(limit) and limit > 0),
              f"algo.time_limit_s={limit!r} must be a number of seconds > 0 or null")
     threads = algo.get("torch_threads")
-    _require(threads is None or (_is_int(threads) and threads > 0),
+    require(threads is None or (is_int(threads) and threads > 0),
              f"algo.torch_threads={threads!r} must be an integer > 0 or null")
     workers = cfg.collector.get("num_workers", 1)
-    _require(_is_int(workers) and workers > 0, f"collector.num_workers={workers!r} must be an integer > 0")
+    require(is_int(workers) and workers > 0, f"collector.num_workers={workers!r} must be an integer > 0")
 
     episodes = cfg.budget.episodes
-    _require(episodes >= algo.episodes_per_iteration,
+    require(episodes >= algo.episodes_per_iteration,
              f"budget.episodes={episodes} cannot hold one iteration of "
              f"algo.episodes_per_iteration={algo.episodes_per_iteration} episodes")
     env_steps = cfg.budget.env_steps
-    _require(env_steps is None or env_steps >= algo.mini_batch_size,
+    require(env_steps is None or env_steps >= algo.mini_batch_size,
              f"budget.env_steps={env_steps} cannot hold one mini-batch of "
              f"algo.mini_batch_size={algo.mini_batch_size} transitions")
 

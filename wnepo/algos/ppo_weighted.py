@@ -54,9 +54,10 @@ from omegaconf import DictConfig
 from tensordict import TensorDictBase
 
 from wnepo.algos.base import RunContext, buffer_discount
-from wnepo.algos.ppo import LOGGED_LOSS_KEYS, PPOAlgorithm, _is_number, _require, validate_ppo_config
+from wnepo.algos.ppo import LOGGED_LOSS_KEYS, PPOAlgorithm, validate_ppo_config
 from wnepo.buffers import MASK_KEY, fifo_replay_buffer, weighted_replay_buffer
 from wnepo.buffers.storage import DEFAULT_MAX_TRAJECTORY_LENGTH
+from wnepo.errors import is_number, require
 from wnepo.policies import LOG_PROB_KEY
 from wnepo.schema import buffer_problem
 
@@ -84,24 +85,24 @@ def validate_we_ppo_config(cfg: DictConfig) -> None:
     algo, buffer = cfg.algo, cfg.buffer
     name = algo.get("name", "we_ppo")
     problem = buffer_problem(buffer)
-    _require(problem is None, problem)
+    require(problem is None, problem)
     samplers = ("slice", "score") if buffer.kind == "weighted" else ("slice",)
-    _require(buffer.get("sampler") in samplers,
+    require(buffer.get("sampler") in samplers,
              f"buffer.sampler={buffer.get('sampler')!r} cannot give {name} contiguous sequences; valid: "
              f"{', '.join(samplers)}")
-    _require(algo.mini_batch_size % buffer.slice_len == 0,
+    require(algo.mini_batch_size % buffer.slice_len == 0,
              f"algo.mini_batch_size={algo.mini_batch_size} must be a multiple of buffer.slice_len={buffer.slice_len}")
     held = buffer_capacity_transitions(buffer)
-    _require(algo.mini_batch_size <= held,
+    require(algo.mini_batch_size <= held,
              f"algo.mini_batch_size={algo.mini_batch_size} is larger than the buffer can ever hold ({held} "
              f"transitions with buffer.kind={buffer.kind})")
     weights = algo.get("importance_weights")
-    _require(weights in IMPORTANCE_WEIGHTS,
+    require(weights in IMPORTANCE_WEIGHTS,
              f"algo.importance_weights={weights!r} is unknown; valid: {', '.join(IMPORTANCE_WEIGHTS)}")
     ratio = algo.get("max_importance_ratio")
-    _require(_is_number(ratio) and ratio > 0, f"algo.max_importance_ratio={ratio!r} must be a number > 0")
+    require(is_number(ratio) and ratio > 0, f"algo.max_importance_ratio={ratio!r} must be a number > 0")
     share = algo.get("on_policy_fraction", 0.0)
-    _require(_is_number(share) and 0 <= share <= 1, f"algo.on_policy_fraction={share!r} must be a number in [0, 1]")
+    require(is_number(share) and 0 <= share <= 1, f"algo.on_policy_fraction={share!r} must be a number in [0, 1]")
 
 
 class WEPPOAlgorithm(PPOAlgorithm):
@@ -111,6 +112,8 @@ class WEPPOAlgorithm(PPOAlgorithm):
         buffer: the replay buffer (a ``TensorDictReplayBuffer`` from :mod:`wnepo.buffers`).
         importance_weights: ``ratio``, ``truncated`` or ``proximal`` (module docstring).
         truncated: whether the truncated importance weights (decoupled clip) are on.
+        clips_around_proximal: whether the clip acts on π_θ / π_prox (``truncated``, ``proximal``), the policy
+            of the iteration's start, refreshed before each iteration's update.
     """
 
     name = "we_ppo"
@@ -119,13 +122,14 @@ class WEPPOAlgorithm(PPOAlgorithm):
         super().__init__(cfg, run)
         step_limit = self._episode_step_limit()
         held = buffer_capacity_transitions(cfg.buffer, step_limit)
-        _require(int(cfg.algo.mini_batch_size) <= held,
+        require(int(cfg.algo.mini_batch_size) <= held,
                  f"algo.mini_batch_size={cfg.algo.mini_batch_size} is larger than the buffer can ever hold ({held} "
                  f"transitions of episodes of at most {step_limit} steps)")
         self.buffer = self._make_buffer(step_limit)
         self.importance_weights = str(cfg.algo.importance_weights)
         self.truncated = self.importance_weights == "truncated"
-        if self.importance_weights != "ratio":  # both other readings clip around the proximal policy
+        self.clips_around_proximal = self.importance_weights != "ratio"  # truncated and proximal
+        if self.clips_around_proximal:
             cap = float(cfg.algo.max_importance_ratio) if self.truncated else None
             self.loss = self._make_loss(delay_actor=True, max_importance_ratio=cap)
             # The proximal policy is refreshed by refresh_proximal_policy, not by a TorchRL target updater:
@@ -168,7 +172,7 @@ class WEPPOAlgorithm(PPOAlgorithm):
         if len(self.buffer) < mini_batch:
             return
         self._anneal_learning_rates()
-        if self.importance_weights != "ratio":
+        if self.clips_around_proximal:
             self.refresh_proximal_policy()
         slice_len = int(self.cfg.buffer.slice_len)
         steps = int(self.cfg.algo.epochs) * max(data.numel() // mini_batch, 1)
@@ -232,7 +236,7 @@ class WEPPOAlgorithm(PPOAlgorithm):
         super().load_state_dict(state)
         if "buffer" in state:
             self.buffer.load_state_dict(state["buffer"])
-        if self.importance_weights != "ratio":
+        if self.clips_around_proximal:
             self.refresh_proximal_policy()
 
     @torch.no_grad()

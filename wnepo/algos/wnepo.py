@@ -47,9 +47,9 @@ from tensordict import TensorDictBase
 
 from wnepo.algos.base import RunContext
 from wnepo.algos.gps import NO_SWITCH, Guidance, PhaseSwitch, validate_badmm_config
-from wnepo.algos.ilqg import _config_error, _is_int, _is_number
 from wnepo.algos.ppo_weighted import WEPPOAlgorithm, validate_we_ppo_config
 from wnepo.buffers import MASK_KEY, SOURCE_POLICY, TRAJ_SOURCE_KEY
+from wnepo.errors import ConfigError, is_int, is_number
 
 
 def validate_wnepo_config(cfg: DictConfig) -> None:
@@ -58,15 +58,15 @@ def validate_wnepo_config(cfg: DictConfig) -> None:
     validate_we_ppo_config(cfg)
     a = cfg.algo
     if cfg.buffer.get("kind") != "weighted":
-        raise _config_error(f"buffer.kind={cfg.buffer.get('kind')!r}: algo=wnepo keeps its experiences in the weighted "
-                            f"buffer D; use buffer=weighted")
+        raise ConfigError(f"buffer.kind={cfg.buffer.get('kind')!r}: algo=wnepo keeps its experiences in the weighted "
+                          f"buffer D; use buffer=weighted")
     tol = a.get("switch_tol")
-    if not (_is_number(tol) and tol >= 0):
-        raise _config_error(f"algo.switch_tol={tol!r} must be a number >= 0 (cost units)")
+    if not (is_number(tol) and tol >= 0):
+        raise ConfigError(f"algo.switch_tol={tol!r} must be a number >= 0 (cost units)")
     for key in ("controller_every", "critic_warmup_steps"):
         value = (a.get("practice") or {}).get(key)
-        if not (_is_int(value) and value >= 0):
-            raise _config_error(f"algo.practice.{key}={value!r} must be an integer >= 0")
+        if not (is_int(value) and value >= 0):
+            raise ConfigError(f"algo.practice.{key}={value!r} must be an integer >= 0")
 
 
 class WNEPOAlgorithm(WEPPOAlgorithm):

@@ -23,10 +23,6 @@ from wnepo.errors import ConfigError
 BACKENDS = ("local", "process", "ray")
 
 
-def _config_error(message: str) -> Exception:
-    return ConfigError(message)
-
-
 def _get(cfg, key, default=None):
     return cfg.get(key, default) if cfg is not None else default
 
@@ -35,21 +31,21 @@ def validate_collector_config(collector: Mapping[str, Any]) -> None:
     """One-line :class:`~wnepo.errors.ConfigError` for a bad ``collector.*`` value."""
     backend = _get(collector, "backend", "local")
     if backend not in BACKENDS:
-        raise _config_error(f"collector.backend={backend!r} is unknown; valid: {', '.join(BACKENDS)}")
+        raise ConfigError(f"collector.backend={backend!r} is unknown; valid: {', '.join(BACKENDS)}")
     workers = _get(collector, "num_workers", 1)
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
-        raise _config_error(f"collector.num_workers={workers!r} must be an integer > 0")
+        raise ConfigError(f"collector.num_workers={workers!r} must be an integer > 0")
     fast = _get(collector, "fast", True)
     if not isinstance(fast, bool):
-        raise _config_error(f"collector.fast={fast!r} must be true or false")
+        raise ConfigError(f"collector.fast={fast!r} must be true or false")
     if not fast and backend != "local":
-        raise _config_error(f"collector.fast=false (TorchRL's plain collectors) needs collector.backend=local, "
-                            f"got {backend!r}")
+        raise ConfigError(f"collector.fast=false (TorchRL's plain collectors) needs collector.backend=local, "
+                          f"got {backend!r}")
     ray = _get(collector, "ray", None)
     for key in ("num_cpus", "num_gpus"):
         value = _get(ray, key, 0)
         if not isinstance(value, (int, float)) or isinstance(value, bool) or value < 0:
-            raise _config_error(f"collector.ray.{key}={value!r} must be a number >= 0")
+            raise ConfigError(f"collector.ray.{key}={value!r} must be a number >= 0")
 
 
 def ray_options(collector: Mapping[str, Any]) -> dict:
