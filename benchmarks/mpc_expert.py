@@ -7,7 +7,11 @@
 pose), the planner on the nominal model. ``--quick`` runs 2 episodes of 20 steps with a small plan (H = 10,
 1 iteration, 10 planner substeps), under a minute. Per episode it prints one line; the figures come last as
 one JSON line: means and per-episode lists of distance (m), falls, plain return, shaped cost, compute seconds
-per episode (wall time of the whole episode, env steps included) and per control step.
+per episode (wall time of the whole episode, env steps included) and per control step. ``--out FILE`` also
+writes the experts issue's record: ``{"env", "settings", "load_average", "episodes": [{"distance_m", "fell",
+"steps", "compute_s", "planner_substeps", ...}, ...]}`` (``compute_s`` the episode's wall time with the
+planner's threads, ``planner_substeps`` the physics steps its planning simulated, ``load_average`` the mean of
+the 1-minute load average at the episodes' ends), e.g. into ``benchmarks/results/experts/mpc_expert_ENV.json``.
 """
 
 from __future__ import annotations
@@ -37,18 +41,21 @@ def main(argv=None) -> dict:
     parser.add_argument("--quick", action="store_true", help="2 episodes of 20 steps with a small plan")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a key of conf/expert/mpc.yaml (OmegaConf dotlist)")
+    parser.add_argument("--out", type=Path, default=None, help="also write the per-episode record (JSON) here")
     args = parser.parse_args(argv)
     if args.quick:
         args.episodes, args.steps = min(args.episodes, 2), min(args.steps, 20)
         args.set = QUICK + args.set
     cfg = OmegaConf.merge(OmegaConf.load(CONF), OmegaConf.from_dotlist(args.set))
-    settings, shaping, init = settings_from_config(OmegaConf.to_container(cfg, resolve=True))
-    expert = biped_expert(args.env, settings, shaping, kp=float(init["kp"]), kd=float(init["kd"]), seed=args.seed)
+    settings, shaping, walking, init = settings_from_config(OmegaConf.to_container(cfg, resolve=True))
+    expert = biped_expert(args.env, settings, shaping, kp=float(init["kp"]), kd=float(init["kd"]), seed=args.seed,
+                          walking=walking)
     env = make_env(args.env, seed=args.seed)
-    reports = []
+    reports, loads = [], []
     for i in range(args.episodes):
         _, report = run_episode(env, expert, args.steps)
         reports.append(report)
+        loads.append(os.getloadavg()[0])
         print(f"episode {i}: {json.dumps(report.as_dict())}", flush=True)
     env.close()
     n = len(reports)
@@ -69,6 +76,19 @@ def main(argv=None) -> dict:
         "episode_steps": [r.steps for r in reports],
     }
     print(json.dumps(out))
+    if args.out is not None:
+        record = {
+            "env": args.env, "seed": args.seed, "steps_per_episode": args.steps,
+            "settings": out["settings"], "load_average": sum(loads) / n, "cpu_count": out["cpu_count"],
+            "time": out["time"], "distance_m_mean": out["distance_m_mean"], "falls": out["falls"],
+            "compute_s_mean": out["compute_s_per_episode"],
+            "episodes": [{"distance_m": r.distance_m, "fell": r.fell, "steps": r.steps, "compute_s": r.compute_s,
+                          "planner_substeps": r.substeps, "return": r.returns, "replans": r.replans,
+                          "accepted_share": r.accepted_share, "load_average": load}
+                         for r, load in zip(reports, loads, strict=True)],
+        }
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(record, indent=1) + "\n")
     return out
 
 

@@ -9,17 +9,14 @@ from omegaconf import OmegaConf
 
 from wnepo.algos import ilqg as ilqg_app
 from wnepo.control.mpc import MPCSettings
+from wnepo.control.walking_cost import WalkingResiduals
 from wnepo.experts.ilqg import ILQGSettings
 from wnepo.experts.mpc import settings_from_config as mpc_settings
 from wnepo.gps import trainer as gps_trainer
 from wnepo.gps.trainer import BADMMSettings
 
-#: Where a library default deliberately differs from the app's config, and why.
-DELIBERATE = {
-    # the library's MPC expert plans on the nominal model, which needs no env physics; training runs plan on
-    # each episode's own model (conf/expert/mpc.yaml)
-    ("MPCSettings", "planner_model"),
-}
+#: Where a library default deliberately differs from the app's config, and why (none today).
+DELIBERATE: set[tuple[str, str]] = set()
 
 
 def compose_config(*overrides):
@@ -42,8 +39,9 @@ def test_the_trajectory_settings_default_to_the_configs_values(algo):
         assert differences("BADMMSettings", BADMMSettings, gps_trainer.settings_from_config(cfg.algo)) == []
 
 
-def test_the_mpc_settings_default_to_the_configs_values_but_the_planner_model():
+def test_the_mpc_settings_default_to_the_configs_values():
     cfg = compose_config("algo=ilqg", "expert=mpc")
-    settings, _, _ = mpc_settings(OmegaConf.to_container(cfg.expert, resolve=True))
+    settings, shaping, walking, _ = mpc_settings(OmegaConf.to_container(cfg.expert, resolve=True))
     assert differences("MPCSettings", MPCSettings, settings) == []
-    assert MPCSettings().planner_model == "nominal" and settings.planner_model == "episode"
+    assert differences("WalkingResiduals", WalkingResiduals, walking) == []
+    assert settings.planner_model == "nominal"  # the experts issue: the planner may not see the drawn contact

@@ -30,9 +30,9 @@ mu_decrease: 3.0
 mu_reset: true           # restart mu at mu_init at every replan (a mu stuck at its bound stalls every later replan)
 threads: 2               # threads of the batched rollouts (mujoco.rollout and the line search)
 planner_substeps: null   # physics steps per 25 ms control step in the planner; null: the env's (40)
-planner_model: episode   # episode: the episode's own model, drawn contact included (the simulator as known
-                         # dynamics; training episodes) | nominal: the nominal contact. Evaluation always plans
-                         # on the nominal model: a policy cannot see the evaluation env's physics
+planner_model: nominal   # nominal: the nominal contact, as evaluation must (a policy cannot see the evaluation
+                         # env's physics) | episode: the episode's own model, drawn contact included (the
+                         # simulator as known dynamics; the default before the experts issue)
 action_noise: 0.0        # executed noise N(0, action_noise^2 C_t); 0 executes the mean
 init:                    # PD stance law around each episode's first pose: the first plan and every plan's tail
   kp: 3.0                # N*m/rad
@@ -46,3 +46,13 @@ shaping:                 # added to -r of Eq. 26 at every planned state; reporte
   height_limit: -0.03    # m (falls at z - z0 <= -0.11)
   speed_cap_weight: 5.0  # * relu(vx - speed_cap)^2            (w_vcap 5: against ballistic dives)
   speed_cap: 0.4         # m/s
+walking:                 # MJPC-style residuals added to the cost (wnepo/control/walking_cost.py); 0 switches a term off
+  height: 0.0            # * (c_z - f_z - h*)^2: the CoM's height above the feet's midpoint
+  height_target: null    # h*, m; null: the nominal crouch's
+  balance: 0.0           # * |c_xy + t_c * cdot_xy - f_xy|^2: the capture point over the feet's midpoint
+  capture_time: null     # t_c, s; null: sqrt(h*/g)
+  pelvis_feet: 0.0       # * |p_xy - f_xy|^2: the torso over the feet
+  speed: 0.0             # * (cdot_x - speed_target)^2
+  speed_target: 0.45     # m/s
+  posture: 0.0           # * |q_hinges - q*_hinges|^2 (q*: the nominal crouch)
+  action_change: 0.0     # * |u_t - u_{t-1}|^2 over the plan (u_{-1}: the last executed action)

@@ -356,7 +356,7 @@ def test_one_key_is_computed_by_one_process_at_a_time(tmp_path):
 def test_cache_keys_frame_their_values_so_distinct_values_never_collide():
     import hashlib
 
-    from hypothesis import given
+    from hypothesis import given, settings
     from hypothesis import strategies as st
 
     from wnepo.experts.mpc_source import _hash_value
@@ -371,6 +371,7 @@ def test_cache_keys_frame_their_values_so_distinct_values_never_collide():
     values = st.recursive(st.integers() | st.text(max_size=3) | st.booleans(),
                           lambda inner: st.lists(inner, max_size=3), max_leaves=6)
 
+    @settings(deadline=None)  # a loaded machine is no reason to fail
     @given(values, values)
     def distinct(a, b):
         if a != b or type(a) is not type(b):

@@ -5,12 +5,13 @@
 :class:`MPCExpertAlgorithm` instead. It does not learn: each iteration runs one MPC episode per fixed initial
 condition (``make_env(condition=i)``, contact drawn afresh at every reset), records it as a training episode
 (``source="controller"``) and logs its plain return (Eq. 26), shaped cost, distance, fall and compute time.
-The planner sees the episode's own model (``expert.planner_model=episode``: the drawn contact too, the
-simulator as known dynamics) or the nominal one (``nominal``). The executed laws (K_t, k_t, C_t) of each
-condition's last episode are kept as a :class:`~wnepo.control.LinearGaussianController` (the checkpoint holds
-them). Evaluation runs the MPC expert itself (:class:`~wnepo.control.mpc.MPCPolicy`) from each condition's
-initial state under freshly drawn contact, planning on the nominal model (a policy cannot see the evaluation
-env's physics). ``algo.iterations`` (or the budget) bounds the run: an episode costs minutes of compute.
+The planner sees the nominal model (``expert.planner_model=nominal``, the default: the drawn contact is not
+observable) or the episode's own (``episode``: the drawn contact too, the simulator as known dynamics). The
+executed laws (K_t, k_t, C_t) of each condition's last episode are kept as a
+:class:`~wnepo.control.LinearGaussianController` (the checkpoint holds them). Evaluation runs the MPC expert
+itself (:class:`~wnepo.control.mpc.MPCPolicy`) from each condition's initial state under freshly drawn contact,
+planning on the nominal model (a policy cannot see the evaluation env's physics). ``algo.iterations`` (or the
+budget) bounds the run: an episode costs minutes of compute.
 """
 
 from __future__ import annotations
@@ -122,7 +123,8 @@ class MPCExpertAlgorithm(Algorithm):
             if self._eval_expert is None:
                 self._eval_expert = biped_expert(
                     self.cfg.env.name, dataclasses.replace(self.settings, planner_model="nominal"), self.shaping,
-                    env_options=self.run.env_options, kp=self._init[0], kd=self._init[1], seed=int(self.cfg.seed))
+                    env_options=self.run.env_options, kp=self._init[0], kd=self._init[1], seed=int(self.cfg.seed),
+                    walking=self.source.walking)
             return MPCPolicy(self._eval_expert), {"condition": i, **self.env_extra}
         return MPCPolicy(self.expert), {"condition": i, **self.env_extra}
 

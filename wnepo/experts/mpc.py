@@ -19,6 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from wnepo.biped_reward import EQ26
 from wnepo.control.biped_cost import BipedShaping
 from wnepo.control.mpc import BipedMPCCost, MPCExpert, MPCPolicy, MPCSettings
+from wnepo.control.walking_cost import WalkingCost, WalkingResiduals
 
 #: Keys of ``cfg.expert`` that are :class:`~wnepo.control.mpc.MPCSettings` fields.
 _SETTINGS_KEYS = ("horizon", "iterations", "replan_every", "derivative_skip", "fd_eps", "line_search", "mu_init",
@@ -26,13 +27,14 @@ _SETTINGS_KEYS = ("horizon", "iterations", "replan_every", "derivative_skip", "f
                   "planner_model", "action_noise")
 
 
-def settings_from_config(values: Mapping[str, Any]) -> tuple[MPCSettings, BipedShaping, dict]:
-    """``(MPCSettings, BipedShaping, init)`` from the ``expert`` group as plain data (``OmegaConf.to_container``
-    of ``cfg.expert``); a ValueError or TypeError names a bad key."""
+def settings_from_config(values: Mapping[str, Any]) -> tuple[MPCSettings, BipedShaping, WalkingResiduals, dict]:
+    """``(MPCSettings, BipedShaping, WalkingResiduals, init)`` from the ``expert`` group as plain data
+    (``OmegaConf.to_container`` of ``cfg.expert``); a ValueError or TypeError names a bad key."""
     settings = MPCSettings(**{k: (tuple(values[k]) if k == "line_search" else values[k])
                               for k in _SETTINGS_KEYS if k in values})
     shaping = BipedShaping(**values.get("shaping", {}))
-    return settings, shaping, dict(values.get("init", {"kp": 3.0, "kd": 0.1}))
+    walking = WalkingResiduals(**(values.get("walking") or {}))
+    return settings, shaping, walking, dict(values.get("init", {"kp": 3.0, "kd": 0.1}))
 
 
 def pd_law(model, kp: float, kd: float):
@@ -47,11 +49,16 @@ def pd_law(model, kp: float, kd: float):
 
 
 def biped_expert(env_name: str, settings: MPCSettings, shaping: BipedShaping, *, env_options: dict | None = None,
-                 kp: float = 3.0, kd: float = 0.1, seed: int = 0) -> MPCExpert:
+                 kp: float = 3.0, kd: float = 0.1, seed: int = 0,
+                 walking: WalkingResiduals | None = None) -> MPCExpert:
     """The MPC expert of a biped env: the planner on the env's model with nominal contact (no noise drawn),
-    the cost l = −r of Eq. 26 (+ ``shaping``), the PD stance law around each episode's first state as the
+    the cost l = −r of Eq. 26 (+ ``shaping``) plus the ``walking`` residuals
+    (:class:`~wnepo.control.walking_cost.WalkingCost`: the two foot boxes' midpoint, the whole robot's centre of
+    mass, targets measured on the nominal crouch), the PD stance law around each episode's first state as the
     initial plan and tail law."""
     from wnepo.envs import make_env
+    from wnepo.envs.biped.model import FEET
+    from wnepo.envs.biped.reset import nominal_pose
 
     options = {**(env_options or {}), "contact_noise": 0.0}
     nominal = make_env(env_name, seed=0, **options)
@@ -60,9 +67,13 @@ def biped_expert(env_name: str, settings: MPCSettings, shaping: BipedShaping, *,
     model = dm_env.physics.model.ptr
     horizon_steps = int(round(dm_env._step_limit))
     height_weight = EQ26.height_weight_for(bool(options.get("normalized_z_reward", False)))
-    cost = BipedMPCCost(height_weight=height_weight, duration_reward=EQ26.duration_reward / horizon_steps,
-                        shaping=shaping,
-                        height_offset=dm_env.task.parameters.reference_height_offset)
+    reward = BipedMPCCost(height_weight=height_weight, duration_reward=EQ26.duration_reward / horizon_steps,
+                          shaping=shaping,
+                          height_offset=dm_env.task.parameters.reference_height_offset)
+    physics = dm_env.physics
+    dm_env.task.apply_pose(physics, nominal_pose(dm_env.task.parameters))
+    cost = WalkingCost(model, reward, walking or WalkingResiduals(), feet=FEET, root_body="torso",
+                       reference_qpos=physics.data.qpos.copy())
     expert = MPCExpert(model, cost, settings, n_substeps=int(dm_env._n_sub_steps), action_low=-1.0,
                        action_high=1.0, initial_law=pd_law(model, kp, kd), seed=seed)
     nominal.close()

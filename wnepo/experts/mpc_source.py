@@ -48,7 +48,8 @@ RUN_KEYS = ("cache_dir", "episodes_per_condition", "eval_trials", "run_suffix")
 #: that holds more than the expert needs, the functions it uses. Their text is part of
 #: every key, so that editing the planner, its cost, the env or the episode loop invalidates the cache while
 #: editing a method does not.
-CODE_FILES = ("control/mpc.py", "control/biped_cost.py", "experts/mpc.py", "envs/factory.py", "envs/faults.py",
+CODE_FILES = ("control/mpc.py", "control/mpc_cost.py", "control/walking_cost.py", "control/biped_cost.py",
+              "experts/mpc.py", "envs/factory.py", "envs/faults.py",
               "envs/registration.py", "envs/runtime_state.py", "envs/biped/domain.py", "envs/biped/model.py",
               "envs/biped/physics.py", "envs/biped/reset.py", "envs/biped/task.py")
 CODE_OBJECTS = ("wnepo.experts.ilqg:pd_stance_controller",)
@@ -184,7 +185,7 @@ class MPCEpisodeSource:
         from wnepo.experts.mpc import biped_expert, settings_from_config
 
         self.env_group, self.expert_group = dict(env), dict(expert)
-        self.settings, self.shaping, init = settings_from_config(self.expert_group)
+        self.settings, self.shaping, self.walking, init = settings_from_config(self.expert_group)
         self.init = (float(init["kp"]), float(init["kd"]))
         self.num_conditions = int(num_conditions)
         self.env_extra = {"num_conditions": self.num_conditions} if self.num_conditions > 4 else {}
@@ -192,7 +193,7 @@ class MPCEpisodeSource:
                      for i in range(self.num_conditions)]
         self.horizon = int(round(self.envs[0].base_env._env._step_limit))
         self.expert = biped_expert(self.env_group["name"], self.settings, self.shaping, env_options=run.env_options,
-                                   kp=self.init[0], kd=self.init[1], seed=int(seed))
+                                   kp=self.init[0], kd=self.init[1], seed=int(seed), walking=self.walking)
         limit = self.expert_group.get("episodes_per_condition")
         self.limit = None if limit is None else int(limit)
         folder = self.expert_group.get("cache_dir")
