@@ -84,7 +84,8 @@ def main(argv=None) -> dict:
             "compute_s_mean": out["compute_s_per_episode"],
             "episodes": [{"distance_m": r.distance_m, "fell": r.fell, "steps": r.steps, "compute_s": r.compute_s,
                           "planner_substeps": r.substeps, "return": r.returns, "replans": r.replans,
-                          "accepted_share": r.accepted_share, "load_average": load}
+                          "accepted_share": r.accepted_share, "saturated_share": r.saturated_share,
+                          "mean_action_change": r.mean_action_change, "load_average": load}
                          for r, load in zip(reports, loads, strict=True)],
         }
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -15,9 +15,10 @@ eval_trials: null        # algo=ilqg's evaluation trials (each one an MPC episod
 cache_dir: null          # a folder of computed expert episodes shared by runs (wnepo/experts/mpc_source.py): an
                          # episode depends on the env's state before it, this group and the code, never on the
                          # policy, so runs of one seed reuse each other's; null: no cache
-horizon: 60              # H control steps (1.5 s) planned at each replan; the feasibility study's walking run: 60
-iterations: 3            # iLQR iterations per replan (study: 2 fell, 4 walked; 3 measured here)
-replan_every: 2          # control steps executed between replans (1..horizon)
+horizon: 14              # H control steps (0.35 s, MJPC's humanoid) planned at each replan; 60 before the walking
+                         # residuals (RESULTS.md, "The MPC expert with walking residuals")
+iterations: 2            # iLQR iterations per replan (3 before the walking residuals)
+replan_every: 1          # control steps executed between replans (1..horizon); 2 before the walking residuals
 derivative_skip: 2       # finite differences at every k-th time point, linearly interpolated between (MJPC)
 fd_eps: 1.0e-3           # finite-difference step of whole control steps (tangent state and action); 1e-5
                          # sees the contact's non-smooth map (RESULTS.md, known dynamics) and fell sooner
@@ -38,21 +39,22 @@ init:                    # PD stance law around each episode's first pose: the f
   kp: 3.0                # N*m/rad
   kd: 0.1                # N*m*s/rad
 shaping:                 # added to -r of Eq. 26 at every planned state; reported beside the plain reward
-  posture: 5.0           # * |rotvec|^2                        (study run D: att 5)
+  posture: 20.0          # * |rotvec|^2                        (study run D: att 5; 20 with the walking residuals)
   angular_velocity: 0.01 # * |omega|^2                         (angvel 0.01)
   tilt_barrier: 1000.0   # * sum relu(|rotvec_i| - tilt_limit)^2 (att_bar 1000)
   tilt_limit: 0.25       # rad (the env falls at pi/4)
   height_barrier: 1000.0 # * relu(height_limit - (z - z0))^2   (z_bar 1000)
   height_limit: -0.03    # m (falls at z - z0 <= -0.11)
   speed_cap_weight: 5.0  # * relu(vx - speed_cap)^2            (w_vcap 5: against ballistic dives)
-  speed_cap: 0.4         # m/s
-walking:                 # MJPC-style residuals added to the cost (wnepo/control/walking_cost.py); 0 switches a term off
-  height: 0.0            # * (c_z - f_z - h*)^2: the CoM's height above the feet's midpoint
+  speed_cap: 0.65        # m/s (0.4 before: 4 m in 10 s from rest needs more than 0.4 m/s)
+walking:                 # MJPC-style residuals added to the cost (wnepo/control/walking_cost.py); 0 switches a term off.
+                         # The weights: a screen of 2 episodes per setting (RESULTS.md, "The MPC expert with walking residuals")
+  height: 1000.0         # * (c_z - f_z - h*)^2: the CoM's height above the feet's midpoint
   height_target: null    # h*, m; null: the nominal crouch's
-  balance: 0.0           # * |c_xy + t_c * cdot_xy - f_xy|^2: the capture point over the feet's midpoint
+  balance: 300.0         # * |c_xy + t_c * cdot_xy - f_xy|^2: the capture point over the feet's midpoint
   capture_time: null     # t_c, s; null: sqrt(h*/g)
-  pelvis_feet: 0.0       # * |p_xy - f_xy|^2: the torso over the feet
-  speed: 0.0             # * (cdot_x - speed_target)^2
-  speed_target: 0.45     # m/s
+  pelvis_feet: 1000.0    # * |p_xy - f_xy|^2: the torso over the feet
+  speed: 25.0            # * (cdot_x - speed_target)^2
+  speed_target: 0.55     # m/s
   posture: 0.0           # * |q_hinges - q*_hinges|^2 (q*: the nominal crouch)
-  action_change: 0.0     # * |u_t - u_{t-1}|^2 over the plan (u_{-1}: the last executed action)
+  action_change: 0.5     # * |u_t - u_{t-1}|^2 over the plan (u_{-1}: the last executed action)

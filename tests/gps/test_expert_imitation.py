@@ -94,7 +94,7 @@ def test_the_policy_step_lowers_eq25s_precision_weighted_error_on_the_experts_st
     from wnepo.algos import RunContext, algorithm_class
     from wnepo.gps.trainer import controller_steps
 
-    cfg = _compose("algo=gps", "algo.badmm.policy_epochs=30")
+    cfg = _compose("algo=gps", "algo.badmm.policy_epochs=100")
     algo = algorithm_class("gps")(cfg, RunContext(cfg=cfg, run_dir=tmp_path, recorder=None))
     trainer = algo.guidance.trainer
     trainer.step(imitate=False)
@@ -108,7 +108,7 @@ def test_the_policy_step_lowers_eq25s_precision_weighted_error_on_the_experts_st
 
     before = weighted_error()
     rmses = trainer.imitate()
-    assert len(rmses) == 30 and weighted_error() < 0.5 * before
+    assert len(rmses) == 100 and weighted_error() < 0.5 * before
 
 
 def test_wnepo_with_the_mpc_expert_switches_at_its_budget_and_practises_on_both_sources(tmp_path):

@@ -95,7 +95,7 @@ class MPCSettings:
     are these).
 
     Attributes:
-        horizon: H, control steps planned at each replan (60 = 1.5 s on the biped).
+        horizon: H, control steps planned at each replan (14 = 0.35 s on the biped).
         iterations: iLQR iterations per replan.
         replan_every: control steps executed between replans (1 <= replan_every <= H).
         derivative_skip: linearise every this many time points and interpolate between (1: all).
@@ -110,9 +110,9 @@ class MPCSettings:
         action_noise: scale of the executed noise N(0, action_noise² C_t); 0 executes the mean.
     """
 
-    horizon: int = 60
-    iterations: int = 3
-    replan_every: int = 2
+    horizon: int = 14
+    iterations: int = 2
+    replan_every: int = 1
     derivative_skip: int = 2
     fd_eps: float = 1e-3
     line_search: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01)

@@ -34,8 +34,9 @@ Example:
     ...   <body name="leg"><joint name="h" type="hinge" axis="0 1 0"/>
     ...     <geom name="foot" pos="0 0 -0.5" size="0.05" mass="0.1"/></body></body></worldbody></mujoco>'''
     >>> model = mujoco.MjModel.from_xml_string(xml)
-    >>> cost = WalkingCost(model, None, WalkingResiduals(pelvis_feet=1.0), feet=("foot", "foot"),
-    ...                    root_body="root", reference_qpos=model.qpos0)
+    >>> only_pelvis = WalkingResiduals(height=0, balance=0, pelvis_feet=1.0, speed=0, action_change=0)
+    >>> cost = WalkingCost(model, None, only_pelvis, feet=("foot", "foot"), root_body="root",
+    ...                    reference_qpos=model.qpos0)
     >>> x = np.zeros(6); x[2] = np.arcsin(0.2)          # the hinge swings the foot 0.5 sin(θ) = 10 cm back
     >>> round(float(cost.state(x)), 6)                   # 1.0 * 0.1²
     0.01
@@ -57,7 +58,8 @@ _WEIGHTS = ("height", "balance", "pelvis_feet", "speed", "posture")
 
 @dataclass(frozen=True)
 class WalkingResiduals:
-    """Weights and targets of :class:`WalkingCost` (``conf/expert/mpc.yaml``'s ``walking`` group).
+    """Weights and targets of :class:`WalkingCost`; the defaults are ``conf/expert/mpc.yaml``'s ``walking``
+    group, and a weight of 0 switches its term off.
 
     Attributes:
         height: weight of (c_z − f_z − h*)², 1/m².
@@ -72,15 +74,15 @@ class WalkingResiduals:
             the last executed action), in normalised action units.
     """
 
-    height: float = 0.0
+    height: float = 1000.0
     height_target: float | None = None
-    balance: float = 0.0
+    balance: float = 300.0
     capture_time: float | None = None
-    pelvis_feet: float = 0.0
-    speed: float = 0.0
-    speed_target: float = 0.45
+    pelvis_feet: float = 1000.0
+    speed: float = 25.0
+    speed_target: float = 0.55
     posture: float = 0.0
-    action_change: float = 0.0
+    action_change: float = 0.5
 
     def __post_init__(self):
         for name in (*_WEIGHTS, "action_change"):

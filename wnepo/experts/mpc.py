@@ -82,7 +82,9 @@ def biped_expert(env_name: str, settings: MPCSettings, shaping: BipedShaping, *,
 
 @dataclass
 class EpisodeReport:
-    """One MPC episode's figures."""
+    """One MPC episode's figures; ``saturated_share`` is the share of executed action values at ±1 and
+    ``mean_action_change`` the mean |u_t − u_{t−1}| per action dimension (how hard a target the walk is for
+    Eq. 25's regression)."""
 
     returns: float
     shaped_cost: float
@@ -94,6 +96,8 @@ class EpisodeReport:
     replans: int
     accepted_share: float
     substeps: int
+    saturated_share: float = 0.0
+    mean_action_change: float = 0.0
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -123,5 +127,7 @@ def run_episode(env, expert: MPCExpert, max_steps: int, *, record_law: bool = Tr
         distance_m=float(episode.get(("next", "torso_x"))[-1] - episode.get("torso_x")[0]),
         steps=int(episode.shape[0]), fell=bool(episode.get(("next", "terminated"))[-1]), compute_s=wall,
         replans=st.replans, accepted_share=st.accepted / max(st.iterations, 1), substeps=st.substeps,
+        saturated_share=float((np.abs(U) >= 1.0 - 1e-6).mean()),
+        mean_action_change=float(np.abs(np.diff(U, axis=0)).mean()) if U.shape[0] > 1 else 0.0,
     )
     return episode, report
