@@ -125,3 +125,12 @@ def test_action_change_term_by_hand_and_its_derivatives():
     fd = finite_difference_gradient(lambda u: float(expert.plan_cost(X, u.reshape(1, 3, 1))[0]), U[0, :, 0])
     np.testing.assert_allclose(g[:, 0], fd, atol=1e-6)
     np.testing.assert_allclose(h, [2.0, 2.0, 1.0])  # 2w per neighbouring pair: u_{-1}, u_0, u_1, u_2
+
+
+def test_a_free_joint_is_refused_with_the_reason():
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><body name="root"><freejoint/><geom name="foot" size="0.1"/></body></worldbody></mujoco>')
+    with pytest.raises(ValueError, match="not free joints"):
+        WalkingCost(model, None, ALL_TERMS, feet=("foot", "foot"), root_body="root", reference_qpos=model.qpos0)

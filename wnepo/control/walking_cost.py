@@ -134,6 +134,9 @@ class WalkingCost:
         self.action_change = residuals.action_change
         self._feet = [self._id(mujoco.mjtObj.mjOBJ_GEOM, name) for name in feet]
         self._root = self._id(mujoco.mjtObj.mjOBJ_BODY, root_body)
+        if any(model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE for j in range(model.njnt)):
+            raise ValueError("WalkingCost supports slide, hinge and ball joints, not free joints (their rotation "
+                             "dofs would need the right Jacobian too); model the root as slides plus a ball")
         self._balls = [int(model.jnt_dofadr[j]) for j in range(model.njnt)
                        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_BALL]
         self._hinges = np.array([int(model.jnt_dofadr[j]) for j in range(model.njnt)
