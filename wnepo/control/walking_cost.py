@@ -147,6 +147,8 @@ class WalkingCost:
         ref = np.zeros(self.nv)
         mujoco.mj_differentiatePos(model, ref, 1.0, model.qpos0, reference_qpos)
         self.posture_target = ref[self._hinges]
+        self._posture_jacobian = np.zeros((self._hinges.size, self.dX))  # ∂(q_hinges)/∂x: a constant selection
+        self._posture_jacobian[np.arange(self._hinges.size), self._hinges] = 1.0
         com, feet = self._points(np.concatenate([ref, np.zeros(self.nv)]))[:2]
         r = residuals
         self.height_target = float(com[2] - feet[2]) if r.height_target is None else float(r.height_target)
@@ -191,41 +193,28 @@ class WalkingCost:
 
     def _terms(self, x: np.ndarray, jacobians: bool = False):
         """[(w, r (k,), J (k, dX) or None)] of the active residuals at ``x (dX,)``."""
-        r, nv = self.residuals, self.nv
-        out = self._points(x, jacobians)
-        com, feet, pelvis, vel = out[:4]
-        Jc, Jf, Jp, Jv = out[4:] if jacobians else (None,) * 4
+        r = self.residuals
+        com, feet, pelvis, vel, *jacs = self._points(x, jacobians)
+        J_height = J_balance = J_pelvis = J_speed = J_posture = None
+        if jacobians:
+            Jc, Jf, Jp, Jv = jacs
+            zero = np.zeros_like(Jc)
+            J_height = np.hstack([Jc - Jf, zero])[2:3]
+            J_balance = np.hstack([Jc - Jf, self.capture_time * Jv])[:2]
+            J_pelvis = np.hstack([Jp - Jf, zero])[:2]
+            J_speed = np.hstack([zero, Jv])[:1]
+            J_posture = self._posture_jacobian
         terms = []
-
-        def jac(pos=None, velocity=None, rows=slice(None)):
-            if not jacobians:
-                return None
-            J = np.zeros((3, self.dX))
-            if pos is not None:
-                J[:, :nv] = pos
-            if velocity is not None:
-                J[:, nv:] = velocity
-            return J[rows]
-
         if r.height > 0:
-            terms.append((r.height, np.array([com[2] - feet[2] - self.height_target]),
-                          jac(pos=None if Jc is None else Jc - Jf, rows=slice(2, 3))))
+            terms.append((r.height, np.array([com[2] - feet[2] - self.height_target]), J_height))
         if r.balance > 0:
-            tc = self.capture_time
-            terms.append((r.balance, com[:2] + tc * vel[:2] - feet[:2],
-                          jac(pos=None if Jc is None else Jc - Jf, velocity=None if Jv is None else tc * Jv,
-                              rows=slice(0, 2))))
+            terms.append((r.balance, com[:2] + self.capture_time * vel[:2] - feet[:2], J_balance))
         if r.pelvis_feet > 0:
-            terms.append((r.pelvis_feet, pelvis[:2] - feet[:2], jac(pos=None if Jp is None else Jp - Jf,
-                                                                   rows=slice(0, 2))))
+            terms.append((r.pelvis_feet, pelvis[:2] - feet[:2], J_pelvis))
         if r.speed > 0:
-            terms.append((r.speed, np.array([vel[0] - r.speed_target]), jac(velocity=Jv, rows=slice(0, 1))))
+            terms.append((r.speed, np.array([vel[0] - r.speed_target]), J_speed))
         if r.posture > 0:
-            J = None
-            if jacobians:
-                J = np.zeros((self._hinges.size, self.dX))
-                J[np.arange(self._hinges.size), self._hinges] = 1.0
-            terms.append((r.posture, x[self._hinges] - self.posture_target, J))
+            terms.append((r.posture, x[self._hinges] - self.posture_target, J_posture))
         return terms
 
     # ------------------------------------------------------------------------------------------ the cost
