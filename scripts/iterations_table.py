@@ -4,8 +4,9 @@
 
 For the trajectory methods (``ilqg``, ``gps``, ``we_gps``, ``gps_ppo``, ``wnepo``): iteration, phase, cumulative
 episodes, the controllers' mean return and distance over the iteration's rollouts, their noise-free return, the
-noise-free policy's return and distance (guided methods), KL(p ‖ π), the imitation RMSE after the last epoch and the
-cost gap of Algorithm 1 line 10. Columns a run does not have are left out.
+noise-free policy's return and distance (guided methods), KL(p ‖ π), the imitation RMSE after the last epoch (and on
+the held-out expert episodes, ``expert.holdout_episodes``) and the cost gap of Algorithm 1 line 10. Columns a run does
+not have, or has only empty or NaN values of, are left out.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ COLUMNS = (
     ("policy_fall_rate", "policy falls", "{:.2f}"),
     ("policy_kl", "KL(p‖π)", "{:.3g}"),
     ("imitation_rmse", "imitation RMSE", "{:.4f}"),
+    ("holdout_rmse", "held-out RMSE", "{:.4f}"),
     ("controller_cost_gap", "cost gap", "{:.3g}"),
 )
 
@@ -45,6 +47,16 @@ def _format(value: str, fmt: str) -> str:
     return "–" if not math.isfinite(number) else fmt.format(number)
 
 
+def _present(value) -> bool:
+    """Whether a cell holds something to show: text, or a finite number."""
+    if value in ("", None):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except ValueError:
+        return True
+
+
 def table(run_dir: Path) -> str:
     """The Markdown table of ``run_dir/iterations.csv``."""
     path = Path(run_dir) / "iterations.csv"
@@ -52,7 +64,7 @@ def table(run_dir: Path) -> str:
         raise FileNotFoundError(f"{path} does not exist (is {run_dir} a run of a trajectory method?)")
     with path.open(newline="") as f:
         rows = list(csv.DictReader(f))
-    columns = [c for c in COLUMNS if rows and c[0] in rows[0] and any(r[c[0]] not in ("", None) for r in rows)]
+    columns = [c for c in COLUMNS if rows and c[0] in rows[0] and any(_present(r[c[0]]) for r in rows)]
     lines = ["| " + " | ".join(title for _, title, _ in columns) + " |", "|" + "---|" * len(columns)]
     for r in rows:
         lines.append("| " + " | ".join(_format(r[key], fmt) for key, _, fmt in columns) + " |")

@@ -8,10 +8,11 @@ from tests._scripts import load_script
 
 
 def test_table_keeps_the_columns_the_run_has_and_formats_missing_values(tmp_path):
+    # holdout_rmse is NaN in every row (no held-out episodes): the column is left out
     rows = [{"iteration": 0, "episodes": 20, "controller_return": 25.04567, "controller_distance_m": 0.0091,
-             "policy_return": "", "phase": "imitation", "imitation_rmse": "nan"},
+             "policy_return": "", "phase": "imitation", "imitation_rmse": "nan", "holdout_rmse": "nan"},
             {"iteration": 1, "episodes": 40, "controller_return": 26.5, "controller_distance_m": 0.03,
-             "policy_return": 24.0, "phase": "practice", "imitation_rmse": 0.02}]
+             "policy_return": 24.0, "phase": "practice", "imitation_rmse": 0.02, "holdout_rmse": "nan"}]
     with (tmp_path / "iterations.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()

@@ -53,9 +53,9 @@ CONDITION_FIELDS = (
 
 #: Columns of ``iterations.csv`` after ``ITERATIONS_FIELDS`` for the guided methods.
 GPS_FIELDS = ("phase", "policy_fall_rate", "policy_kl", "policy_std", "nu_mean", "lambda_norm", "imitation_rmse",
-              "imitation_epochs", "controller_cost_gap", "buffer_transitions", "buffer_controller_trajectories",
-              "buffer_policy_trajectories", "buffer_score_mean", "buffer_score_min", "buffer_score_max",
-              "imitation_s", *ILQG_FIELDS)
+              "imitation_epochs", "holdout_rmse", "controller_cost_gap", "buffer_transitions",
+              "buffer_controller_trajectories", "buffer_policy_trajectories", "buffer_score_mean", "buffer_score_min",
+              "buffer_score_max", "imitation_s", *ILQG_FIELDS)
 #: Columns of ``iterations.csv`` after ``ITERATIONS_FIELDS`` for the MPC expert (means over the conditions).
 MPC_FIELDS = ("fall_rate", "shaped_cost", "plain_cost", "steps", "compute_s", "compute_s_per_step", "replans",
               "accepted_share", "substeps_per_step")

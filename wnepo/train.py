@@ -5,8 +5,8 @@ by default, or ``multirun/DATE/TIME/ALGO_ENV_sSEED`` for a sweep):
 
 * ``results.json``: ``algo``, ``env``, ``seed``, ``episodes``, ``env_steps`` (every training interaction with
   the simulator, controller rollouts included, evaluation excluded) and the evaluation summary
-  ``eval_{return,distance_m,steps,effort}_{mean,std}``, ``eval_fall_rate``, ``eval_faults``; no wall-clock
-  figures;
+  ``eval_{return,distance_m,steps,effort}_{mean,std}``, ``eval_fall_rate``, ``eval_faults``, ``stop_reason``
+  (the key that ended training, :func:`stop_reason`); no wall-clock figures;
 * ``timing.json``: wall-clock seconds of training and evaluation;
 * ``curve.csv``: one row per training episode (episode, env_steps, source, return, distance_m, steps, effort,
   fell, fault);
@@ -222,6 +222,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
                "episodes": recorder.episodes, "env_steps": recorder.env_steps,
                "time_to_walk_episode": walk_episode,
                **summarize(trials, falls=has_fall_rule(cfg.env.name)), **run_summary(algo)}
+    results["stop_reason"] = stop_reason(cfg, recorder.episodes, recorder.env_steps, results)
     timing["time_to_walk_s"] = None if walk_episode is None else recorder.wall_s[walk_episode - 1]
     (run_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     if recorder.history:
@@ -235,6 +236,29 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     timing["walk_s"] = time.perf_counter() - start
     (run_dir / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
     return results
+
+
+def stop_reason(cfg: DictConfig, episodes: int, env_steps: int, summary: dict) -> str:
+    """The key that ended training, for ``results.json`` (the Table 3 issue: "report which cap bound each run"):
+    ``algo.time_limit_s`` (the method's wall-clock cap), ``budget.episodes``, ``budget.env_steps``,
+    ``expert.episodes_per_condition`` (every condition spent its expert episodes), ``converged`` (iLQG's
+    convergence test with ``algo.stop_when_converged``), ``algo.iterations``, or ``none of the caps`` (the
+    method ended for a reason of its own). ``summary`` is what the method recorded (``run.summary``)."""
+    if summary.get("stopped_by_time_limit"):
+        return "algo.time_limit_s"
+    if episodes >= int(cfg.budget.episodes):
+        return "budget.episodes"
+    if cfg.budget.env_steps is not None and env_steps >= int(cfg.budget.env_steps):
+        return "budget.env_steps"
+    limit = OmegaConf.select(cfg, "expert.episodes_per_condition")
+    conditions = OmegaConf.select(cfg, "algo.num_conditions")
+    if limit is not None and conditions is not None and summary.get("expert_episodes") == int(limit) * int(conditions):
+        return "expert.episodes_per_condition"
+    if summary.get("ilqg_converged_iteration") is not None and OmegaConf.select(cfg, "algo.stop_when_converged"):
+        return "converged"
+    if OmegaConf.select(cfg, "algo.iterations") is not None:
+        return "algo.iterations"
+    return "none of the caps"
 
 
 def run_summary(algo) -> dict:

@@ -11,6 +11,10 @@ name: mpc
 run_suffix: _mpc         # run folders are ALGO_mpc_ENV_sSEED, apart from the lqr expert's ALGO_ENV_sSEED
 episodes_per_condition: null  # expert episodes per condition in a run (null: no limit): ilqg, gps, we_gps end
                               # training, wnepo and gps_ppo switch to PPO ("expert budget")
+holdout_episodes: 0      # the guided methods: each condition's last this many of its episodes_per_condition are
+                         # held out, never trained on (not in the buffer, not in the normaliser), and the policy's
+                         # imitation RMSE on them is logged (iterations.csv holdout_rmse, results.json
+                         # holdout_rmse_final); e.g. 1 of 5 holds out the last fifth. 0: none
 eval_trials: null        # algo=ilqg's evaluation trials (each one an MPC episode); null: eval.trials
 cache_dir: null          # a folder of computed expert episodes shared by runs (wnepo/experts/mpc_source.py): an
                          # episode depends on the env's state before it, this group and the code, never on the

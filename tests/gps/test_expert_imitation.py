@@ -79,6 +79,7 @@ def test_gps_with_the_mpc_expert_imitates_its_episodes_and_stops_at_its_budget(t
     results = run_training(_compose(f"algo={algo}", "expert.episodes_per_condition=3", "algo.badmm.policy_epochs=30",
                                     "budget.episodes=100"), tmp_path)
     assert results["episodes"] == 6 and results["gps_iterations"] == 3 and results["expert_episodes"] == 6
+    assert results["stop_reason"] == "expert.episodes_per_condition"
     assert {r["source"] for r in _rows(tmp_path / "curve.csv")} == {"controller"}
     rows = _rows(tmp_path / "iterations.csv")
     assert [int(r["buffer_controller_trajectories"]) for r in rows] == [2, 4, 6]
@@ -109,6 +110,34 @@ def test_the_policy_step_lowers_eq25s_precision_weighted_error_on_the_experts_st
     before = weighted_error()
     rmses = trainer.imitate()
     assert len(rmses) == 100 and weighted_error() < 0.5 * before
+
+
+def test_held_out_expert_episodes_are_never_trained_on_and_their_rmse_is_logged(tmp_path):
+    """Each condition's last episode of 3 is held out: the buffer holds the first two iterations' episodes only;
+    the held-out set is the third iteration's; its RMSE, recomputed here from the policy and the recorded laws
+    (the oracle), is the logged one; and the normaliser counts no held-out observation."""
+    from wnepo.algos import RunContext, algorithm_class
+    from wnepo.gps.trainer import controller_steps
+
+    cfg = _compose("algo=gps", "expert.episodes_per_condition=3", "expert.holdout_episodes=1",
+                   "algo.badmm.policy_epochs=5")
+    algo = algorithm_class("gps")(cfg, RunContext(cfg=cfg, run_dir=tmp_path, recorder=None))
+    trainer = algo.guidance.trainer
+    episodes = []
+    entries = [trainer.step(record=episodes.append) for _ in range(3)]
+    trained, held = episodes[:4], episodes[4:]
+    assert trainer.source.counts == [3, 3]
+    assert controller_steps(trainer.buffer).shape[0] == sum(ep.shape[0] for ep in trained)
+    assert all(np.isnan(e.holdout_rmse) for e in entries[:2])
+    assert torch.equal(trainer.holdout.get("observation"), torch.cat([ep.get("observation") for ep in held]))
+    with torch.no_grad():
+        diff = torch.cat([algo.actor.mean(ep.get("observation")) - expert_targets(ep)[0] for ep in held]).double()
+    assert entries[2].holdout_rmse == pytest.approx(float(diff.square().mean().sqrt()), rel=1e-6)
+    summary = algo.guidance.expert.summary()
+    assert summary["expert_episodes_held_out"] == 2
+    assert summary["holdout_rmse_final"] == pytest.approx(entries[2].holdout_rmse)
+    if trainer.normalizer is not None:
+        assert int(trainer.normalizer.count) == sum(ep.shape[0] for ep in trained)
 
 
 def test_wnepo_with_the_mpc_expert_switches_at_its_budget_and_practises_on_both_sources(tmp_path):

@@ -68,6 +68,13 @@ BAD = [
     (["algo=ppo", "expert=mpc"], ["expert=mpc", "only", "algo=ppo", "no expert"]),
     (["algo=gps", "expert=mpc", "expert.episodes_per_condition=0"], ["expert.episodes_per_condition=0", ">= 1"]),
     (["algo=ilqg", "expert=mpc", "expert.eval_trials=-2"], ["expert.eval_trials=-2", ">= 1"]),
+    (["algo=gps", "expert=mpc", "expert.holdout_episodes=1"], ["expert.holdout_episodes=1", "episodes_per_condition",
+                                                               "None"]),
+    (["algo=gps", "expert=mpc", "expert.episodes_per_condition=2", "expert.holdout_episodes=2"],
+     ["expert.holdout_episodes=2", "above it", "got 2"]),
+    (["algo=gps", "expert=mpc", "expert.holdout_episodes=-1"], ["expert.holdout_episodes=-1", ">= 0"]),
+    (["algo=ilqg", "expert=mpc", "expert.episodes_per_condition=5", "expert.holdout_episodes=1"],
+     ["expert.holdout_episodes", "algo=ilqg trains no policy"]),
     (["collector.backend=slurm"], ["collector.backend='slurm'", "local", "process", "ray"]),
 ]
 

@@ -129,8 +129,10 @@ def test_the_mpc_expert_killed_then_resumed_ends_as_an_uninterrupted_run(tmp_pat
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["gps", "wnepo"])
 def test_a_guided_method_with_the_mpc_expert_killed_then_resumed_ends_as_an_uninterrupted_run(tmp_path, algo):
-    # gps: killed among its expert iterations; wnepo: killed in the practice phase, D holding both sources
-    extra = (*MPC_ARGS, "expert.episodes_per_condition=50" if algo == "gps" else "expert.episodes_per_condition=4")
+    # gps: killed among its expert iterations, 9 held-out episodes in (each condition's last 15 of 50 are held
+    # out); wnepo: killed in the practice phase, D holding both sources
+    extra = (*MPC_ARGS, *(("expert.episodes_per_condition=50", "expert.holdout_episodes=15") if algo == "gps"
+                          else ("expert.episodes_per_condition=4",)))
     reference = tmp_path / "reference"
     done = train(reference, algo, *extra)
     assert done.returncode == 0, done.stderr[-3000:]

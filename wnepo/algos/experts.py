@@ -139,6 +139,13 @@ class MPCExpertGuide:
         for key in ("episodes_per_condition", "eval_trials"):
             v = cfg.expert.get(key)
             require(v is None or (is_int(v) and v >= 1), f"expert.{key}={v!r} must be an integer >= 1 or null")
+        held, limit = cfg.expert.get("holdout_episodes", 0), cfg.expert.get("episodes_per_condition")
+        require(is_int(held) and held >= 0, f"expert.holdout_episodes={held!r} must be an integer >= 0")
+        require(not held or (limit is not None and held < limit),
+                f"expert.holdout_episodes={held} needs expert.episodes_per_condition above it (got {limit!r})")
+        require(not held or cfg.algo.name != "ilqg",
+                "expert.holdout_episodes applies to the guided methods (the policy's held-out imitation); "
+                "algo=ilqg trains no policy")
         folder = cfg.expert.get("cache_dir")
         require(folder is None or (isinstance(folder, str) and folder),
                 f"expert.cache_dir={folder!r} must be a folder path or null")
@@ -158,7 +165,10 @@ class MPCExpertGuide:
         return with_expert_keys(steps, int(steps.get("action").shape[-1]))
 
     def summary(self) -> dict:
-        return self.source.summary()
+        summary = self.source.summary()
+        if self.trainer is not None and self.trainer.holdout is not None:
+            summary["holdout_rmse_final"] = self.trainer.holdout_rmse()
+        return summary
 
     def state_dict(self) -> dict:
         return {}

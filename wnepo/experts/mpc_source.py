@@ -18,7 +18,9 @@ library version (:func:`code_hash`), changes every key.
 
 ``expert.episodes_per_condition`` (null: no limit) caps the expert episodes of a run per condition: the
 methods stop asking for them there (``algo=ilqg``, ``gps`` and ``we_gps`` end training, ``wnepo`` and ``gps_ppo``
-switch to their PPO phase with the reason ``"expert budget"``).
+switch to their PPO phase with the reason ``"expert budget"``). ``expert.holdout_episodes`` of them, each
+condition's last, are the guided methods' held-out set (:meth:`MPCEpisodeSource.held_out`): computed like the
+others, never trained on.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ from wnepo.envs.runtime_state import capture_env_state, restore_env_state
 log = logging.getLogger(__name__)
 
 #: Keys of ``cfg.expert`` that say how much of the expert a run uses, not what an episode is.
-RUN_KEYS = ("cache_dir", "episodes_per_condition", "eval_trials", "run_suffix")
+RUN_KEYS = ("cache_dir", "episodes_per_condition", "eval_trials", "holdout_episodes", "run_suffix")
 #: The code an MPC episode depends on: whole modules (relative to the ``wnepo`` package) and, of a module
 #: that holds more than the expert needs, the functions it uses. Their text is part of
 #: every key, so that editing the planner, its cost, the env or the episode loop invalidates the cache while
@@ -196,6 +198,10 @@ class MPCEpisodeSource:
                                    kp=self.init[0], kd=self.init[1], seed=int(seed), walking=self.walking)
         limit = self.expert_group.get("episodes_per_condition")
         self.limit = None if limit is None else int(limit)
+        self.holdout = int(self.expert_group.get("holdout_episodes") or 0)
+        if self.holdout and (self.limit is None or self.holdout >= self.limit):
+            raise ValueError(f"expert.holdout_episodes={self.holdout} needs expert.episodes_per_condition above it "
+                             f"(got {self.limit})")
         folder = self.expert_group.get("cache_dir")
         self.cache = EpisodeCache(folder) if folder else None
         self.counts = [0] * self.num_conditions
@@ -218,6 +224,11 @@ class MPCEpisodeSource:
             return True
         conditions = range(self.num_conditions) if condition is None else [condition]
         return all(self.counts[c] < self.limit for c in conditions)
+
+    def held_out(self, condition: int) -> bool:
+        """Whether condition ``condition``'s next episode is one of its last ``expert.holdout_episodes`` (of
+        ``expert.episodes_per_condition``): held out from training."""
+        return bool(self.holdout) and self.counts[condition] >= self.limit - self.holdout
 
     def next_episode(self, condition: int):
         """Condition ``condition``'s next expert episode: ``(episode, report, from_cache)``.
@@ -286,8 +297,9 @@ class MPCEpisodeSource:
 
     def summary(self) -> dict:
         """``results.json``'s record of the expert: its name, the episodes per condition and their origin."""
+        held_out = sum(max(0, n - (self.limit - self.holdout)) for n in self.counts) if self.holdout else 0
         return {"expert": "mpc", "expert_episodes": sum(self.counts), "expert_episodes_computed": self.computed,
-                "expert_episodes_cached": self.cached}
+                "expert_episodes_cached": self.cached, "expert_episodes_held_out": held_out}
 
 
 #: Eigenvalues of a recorded C_t below this share of its largest are raised to it (:func:`expert_covariance`).

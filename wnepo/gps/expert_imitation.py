@@ -15,6 +15,13 @@ iLQG expert of :mod:`wnepo.control.mpc` instead of the KL-constrained LQR iterat
 2. **Policy step** — Eq. 25's precision-weighted regression of the network's mean on μ^p over every expert
    step in the buffer, then Σ^π by Eq. 24, as in BADMM (:func:`~wnepo.gps.trainer.fit_policy`).
 
+**Held-out episodes.** With ``expert.holdout_episodes`` = h, each condition's last h of its
+``expert.episodes_per_condition`` episodes never enter the buffer or the normaliser; after each policy step the
+unweighted RMSE of the policy's mean against their μ^p (the training RMSE's measure, normalised action units) is
+logged as ``holdout_rmse``, over every held-out step so far, and ``results.json`` gets the trained policy's
+(``holdout_rmse_final``). The training RMSE alone cannot tell a policy that learned the expert's law from one
+that memorised its states.
+
 **Why λ = 0 and no controller step.** BADMM's dual λ_t (Eq. 9) prices the disagreement between two sides
 that both respond to it: the controllers' LQR cost carries −uᵀλ_t and ν_t·KL(p ‖ π̂) (Eq. 15). The MPC expert
 plans on the model's cost alone and never sees λ or the policy, so a dual step would only bend the policy's
@@ -45,13 +52,14 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 
 from wnepo.buffers import SOURCE_CONTROLLER, TRAJ_SOURCE_KEY
 from wnepo.envs.runtime_state import capture_env_state, restore_env_state
 from wnepo.experts.ilqg import ConditionLog, IterationLog
 from wnepo.experts.mpc_source import MPCEpisodeSource, expert_targets
 from wnepo.gps.badmm import gaussian_kl
+from wnepo.gps.imitation import rmse
 from wnepo.gps.trainer import (
     BUFFER_KEYS,
     CONTROLLER_TRAJ_ID_OFFSET,
@@ -112,6 +120,25 @@ class ExpertImitationTrainer:
         self.imitated = False
         self.iteration = 0
         self._episodes = 0
+        #: The held-out expert steps so far: ``observation (N, dO)`` and ``expert_mean (N, dU)``.
+        self.holdout: TensorDictBase | None = None
+
+    def _hold_out(self, episode: TensorDictBase) -> TensorDictBase:
+        """``episode`` with its targets (as :meth:`_store` gives them), kept in :attr:`holdout`, not in the buffer."""
+        episode = episode.clone(False)
+        mean, _, cov = expert_targets(episode)
+        episode.set("expert_mean", mean)
+        episode.set("expert_cov", cov)
+        steps = episode.select("observation", "expert_mean")
+        self.holdout = steps if self.holdout is None else torch.cat([self.holdout, steps])
+        return episode
+
+    @torch.no_grad()
+    def holdout_rmse(self) -> float:
+        """RMSE of the policy's mean against μ^p over every held-out step (NaN without any)."""
+        if self.holdout is None:
+            return math.nan
+        return rmse(self.actor.mean(self.holdout.get("observation")), self.holdout.get("expert_mean"))
 
     def _store(self, episode: TensorDictBase) -> TensorDictBase:
         steps = episode.shape[0]
@@ -137,14 +164,17 @@ class ExpertImitationTrainer:
             The iteration's log, or None when ``stop()`` (the budget) interrupted the expert episodes.
         """
         start = time.perf_counter()
-        episodes, logs = [], []
+        episodes, trained, logs = [], [], []
         for c in range(self.source.num_conditions):
             if stop is not None and stop():
                 return None
+            held_out = self.source.held_out(c)
             episode, report, cached = self.source.next_episode(c)
             if record is not None:
                 record(episode)
-            episodes.append(self._store(episode))
+            episodes.append(self._hold_out(episode) if held_out else self._store(episode))
+            if not held_out:
+                trained.append(episodes[-1])
             logs.append(ConditionLog(condition=c, returns=report.returns, distance_m=report.distance_m,
                                      steps=float(report.steps), fall_rate=float(report.fell),
                                      sample_cost=report.shaped_cost, sample_reward_cost=report.plain_cost,
@@ -156,10 +186,12 @@ class ExpertImitationTrainer:
             self.policy_cov = policy_covariance_at(self.actor, torch.cat([ep.get("observation") for ep in episodes]))
         if imitate:
             start = time.perf_counter()
-            if self.normalizer is not None:
-                self.normalizer.update(torch.cat([ep.get("observation") for ep in episodes]))
+            if self.normalizer is not None and trained:
+                self.normalizer.update(torch.cat([ep.get("observation") for ep in trained]))
             entry.imitation_rmse = self.imitate()
             entry.imitation_s = time.perf_counter() - start
+            if self.imitated:
+                entry.holdout_rmse = self.holdout_rmse()
         if self.imitated:
             entry.policy_kl = self.policy_kl(episodes)
         entry.policy_std = float(self.policy_cov.diagonal().sqrt().mean())
@@ -197,6 +229,8 @@ class ExpertImitationTrainer:
         state = {"iteration": torch.tensor(self.iteration), "policy_cov": self.policy_cov.clone(),
                  "imitated": torch.tensor(self.imitated), "optimizer": self.optimizer.state_dict(),
                  "episodes": torch.tensor(self._episodes)}
+        if self.holdout is not None:
+            state["holdout"] = {key: self.holdout.get(key).clone() for key in ("observation", "expert_mean")}
         if run:
             state.update(generator=self.generator.get_state(), loss_faults=self.loss_faults.state_dict(),
                          source=self.source.state_dict(),
@@ -209,6 +243,8 @@ class ExpertImitationTrainer:
         self.imitated = bool(state["imitated"])
         self.optimizer.load_state_dict(state["optimizer"])
         self._episodes = int(state["episodes"])
+        held = state.get("holdout")
+        self.holdout = None if held is None else TensorDict(dict(held), batch_size=[held["observation"].shape[0]])
         if "generator" in state:  # checkpoints of runs, not only of trained policies
             self.generator.set_state(state["generator"])
             self.loss_faults.load_state_dict(state["loss_faults"])

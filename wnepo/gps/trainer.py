@@ -124,6 +124,8 @@ class GPSIterationLog:
         controllers: the controllers' log (per condition: samples, fit, LQR step).
         imitation_rmse: RMSE (normalised action units) between the policy's mean and the targets after each
             epoch of this iteration's policy step (empty when there was none).
+        holdout_rmse: the same RMSE on the held-out expert episodes after the policy step (``expert=mpc`` with
+            ``expert.holdout_episodes``; NaN otherwise).
         policy_returns, policy_distances, policy_fell: the noise-free policy rollout of each condition.
         policy_kl: mean over conditions, steps and sample states of KL(p ‖ π) after the iteration.
         policy_std: the policy's state-independent σ (mean over action dimensions) after Eq. 24.
@@ -134,6 +136,7 @@ class GPSIterationLog:
 
     controllers: IterationLog
     imitation_rmse: list[float] = field(default_factory=list)
+    holdout_rmse: float = math.nan
     policy_returns: list[float] = field(default_factory=list)
     policy_distances: list[float] = field(default_factory=list)
     policy_fell: list[bool] = field(default_factory=list)

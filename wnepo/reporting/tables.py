@@ -116,7 +116,8 @@ def efficiency_line(efficiency: dict) -> str:
             f"ratio of the mean times on those seeds {efficiency['ratio_of_means']:.2f}{left_out}; {paper}.")
 
 
-RUNS_COLUMNS = ("run", "status", "problem", "algo", "env", "seed", "episodes", "env_steps", "eval_distance_m_mean",
+RUNS_COLUMNS = ("run", "status", "problem", "algo", "env", "seed", "episodes", "env_steps", "stop_reason",
+                "eval_distance_m_mean",
                 "eval_fall_rate", "eval_effort_mean", "eval_return_mean", "touchdowns", "touchdowns_right",
                 "touchdowns_left", "convergence_episode", "smoothing_window", "time_to_walk_episode", "iterations_csv",
                 "imitation_csv", "video", "notes")
@@ -126,7 +127,7 @@ def run_record(run: Run) -> dict:
     record = {"run": run.name, "status": run.status, "problem": run.problem, "algo": run.algo, "env": run.env,
               "seed": run.seed, "notes": "; ".join(run.notes)}
     if run.ok:
-        record.update({k: run.results.get(k) for k in ("episodes", "env_steps", "eval_distance_m_mean",
+        record.update({k: run.results.get(k) for k in ("episodes", "env_steps", "stop_reason", "eval_distance_m_mean",
                                                         "eval_fall_rate", "eval_effort_mean", "eval_return_mean")})
         record.update(touchdowns=run.touchdowns.total if run.touchdowns else None,
                       touchdowns_right=run.touchdowns.right if run.touchdowns else None,
