@@ -1,0 +1,4 @@
+- +experiment=paper
+- env=biped_mathworks
+- algo=ppo
+- seed=0

@@ -1,0 +1,4 @@
+- +experiment=paper
+- env=biped_mathworks
+- algo=we_ppo
+- seed=0
