@@ -1,0 +1,8 @@
+- env=biped_mathworks
+- algo=td3
+- buffer=weighted
+- seed=2
+- budget.episodes=2000
+- budget.env_steps=null
+- algo.updates_per_step=1.0
+- algo.time_limit_s=6000
