@@ -1,0 +1,11 @@
+- +experiment=paper
+- env=biped_mathworks
+- algo=gps
+- expert=mpc
+- expert.episodes_per_condition=5
+- expert.holdout_episodes=1
+- expert.walking.balance=300
+- expert.cache_dir=outputs/mpc_cache
+- seed=0
+- algo.badmm.policy_epochs=300
+- progress=false
