@@ -65,7 +65,7 @@ def test_recorder_stops_counting_at_the_budget(tmp_path):
     stream = torch.cat([make_episode([1.0] * 2, traj_id=i) for i in range(5)])
     with EpisodeRecorder(tmp_path, max_episodes=3, progress=False) as rec:
         rec.record_batch(stream)
-        assert rec.exhausted
+        assert rec.exhausted and rec.spent_budget == "budget.episodes"
     assert rec.episodes == 3 and rec.env_steps == 6
 
 
@@ -73,7 +73,19 @@ def test_recorder_env_step_budget(tmp_path):
     stream = torch.cat([make_episode([1.0] * 4, traj_id=i) for i in range(5)])
     with EpisodeRecorder(tmp_path, max_episodes=100, max_env_steps=8, progress=False) as rec:
         rec.record_batch(stream)
-    assert rec.episodes == 2 and rec.exhausted
+    assert rec.episodes == 2 and rec.exhausted and rec.spent_budget == "budget.env_steps"
+
+
+@pytest.mark.parametrize(("max_episodes", "max_env_steps", "expected"), [
+    (3, None, "budget.episodes"), (3, 100, "budget.episodes"), (100, 8, "budget.env_steps"),
+    (3, 12, "budget.episodes"),  # both spent at once: the episodes are named first
+    (100, 100, None), (100, None, None),
+])
+def test_the_spent_budget_is_named_by_its_key(tmp_path, max_episodes, max_env_steps, expected):
+    with EpisodeRecorder(tmp_path, max_episodes=max_episodes, max_env_steps=max_env_steps, progress=False) as rec:
+        for i in range(3):  # three episodes of 4 steps: 3 episodes, 12 steps
+            rec.record_batch(make_episode([1.0] * 4, traj_id=i))
+    assert rec.spent_budget == expected and rec.exhausted == (expected is not None)
 
 
 @pytest.mark.parametrize("episodes,steps", [(0, None), (-1, None), (5, 0)])

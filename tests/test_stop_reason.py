@@ -22,21 +22,22 @@ def _cfg(**overrides):
     return cfg
 
 
-@pytest.mark.parametrize(("overrides", "episodes", "env_steps", "summary", "expected"), [
-    ({}, 100, 5000, {}, "budget.episodes"),
-    ({"budget__env_steps": 4000}, 60, 4000, {}, "budget.env_steps"),
-    ({"budget__env_steps": 4000}, 100, 4000, {}, "budget.episodes"),  # both spent: the episodes are checked first
-    ({}, 100, 5000, {"stopped_by_time_limit": True}, "algo.time_limit_s"),
-    ({}, 40, 5000, {"stopped_by_time_limit": False}, "none of the caps"),
-    ({"expert__episodes_per_condition": 5}, 20, 8000, {"expert_episodes": 20}, "expert.episodes_per_condition"),
-    ({"expert__episodes_per_condition": 5}, 19, 8000, {"expert_episodes": 19}, "none of the caps"),
-    ({}, 60, 5000, {"ilqg_converged_iteration": 2}, "converged"),
-    ({"algo__stop_when_converged": False, "algo__iterations": 3}, 60, 5000, {"ilqg_converged_iteration": 2},
+@pytest.mark.parametrize(("overrides", "spent", "summary", "expected"), [
+    ({}, "budget.episodes", {}, "budget.episodes"),
+    ({"budget__env_steps": 4000}, "budget.env_steps", {}, "budget.env_steps"),
+    ({}, "budget.episodes", {"stopped_by_time_limit": True}, "algo.time_limit_s"),
+    ({}, None, {"stopped_by_time_limit": False}, "none of the caps"),
+    ({"expert__episodes_per_condition": 5}, None, {"expert_episodes": 20}, "expert.episodes_per_condition"),
+    ({"expert__episodes_per_condition": 5}, None, {"expert_episodes": 19}, "none of the caps"),
+    ({}, None, {"ilqg_converged_iteration": 2}, "converged"),
+    ({"algo__stop_when_converged": False, "algo__iterations": 3}, None, {"ilqg_converged_iteration": 2},
      "algo.iterations"),
-    ({"algo__iterations": 3}, 60, 5000, {"ilqg_converged_iteration": None}, "algo.iterations"),
+    ({"algo__iterations": 3}, None, {"ilqg_converged_iteration": None}, "algo.iterations"),
 ])
-def test_the_cap_that_ended_the_run_is_named(overrides, episodes, env_steps, summary, expected):
-    assert stop_reason(_cfg(**overrides), episodes, env_steps, summary) == expected
+def test_the_cap_that_ended_the_run_is_named(overrides, spent, summary, expected):
+    """``spent`` is the recorder's :attr:`~wnepo.recording.EpisodeRecorder.spent_budget` (its own tests check
+    which budget it names)."""
+    assert stop_reason(_cfg(**overrides), spent, summary) == expected
 
 
 def test_a_run_writes_its_stop_reason(tmp_path):

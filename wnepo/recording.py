@@ -97,11 +97,19 @@ class EpisodeRecorder:
         self._bar.update(done - self._bar.n)  # tqdm's own rate limit decides when to redraw
 
     @property
+    def spent_budget(self) -> str | None:
+        """The budget that is spent, by its config key: ``"budget.episodes"`` (checked first),
+        ``"budget.env_steps"``, or None while both remain."""
+        if self.episodes >= self.max_episodes:
+            return "budget.episodes"
+        if self.max_env_steps is not None and self.env_steps >= self.max_env_steps:
+            return "budget.env_steps"
+        return None
+
+    @property
     def exhausted(self) -> bool:
         """True once either budget is spent."""
-        return self.episodes >= self.max_episodes or (
-            self.max_env_steps is not None and self.env_steps >= self.max_env_steps
-        )
+        return self.spent_budget is not None
 
     def record_episode(self, episode: TensorDictBase, source: str = "policy") -> EpisodeMetrics:
         """Record one whole training episode (batch size ``[T]``)."""

@@ -222,7 +222,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
                "episodes": recorder.episodes, "env_steps": recorder.env_steps,
                "time_to_walk_episode": walk_episode,
                **summarize(trials, falls=has_fall_rule(cfg.env.name)), **run_summary(algo)}
-    results["stop_reason"] = stop_reason(cfg, recorder.episodes, recorder.env_steps, results)
+    results["stop_reason"] = stop_reason(cfg, recorder.spent_budget, results)
     timing["time_to_walk_s"] = None if walk_episode is None else recorder.wall_s[walk_episode - 1]
     (run_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     if recorder.history:
@@ -238,18 +238,18 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     return results
 
 
-def stop_reason(cfg: DictConfig, episodes: int, env_steps: int, summary: dict) -> str:
+def stop_reason(cfg: DictConfig, spent_budget: str | None, summary: dict) -> str:
     """The key that ended training, for ``results.json`` (the Table 3 issue: "report which cap bound each run"):
     ``algo.time_limit_s`` (the method's wall-clock cap), ``budget.episodes``, ``budget.env_steps``,
     ``expert.episodes_per_condition`` (every condition spent its expert episodes), ``converged`` (iLQG's
     convergence test with ``algo.stop_when_converged``), ``algo.iterations``, or ``none of the caps`` (the
-    method ended for a reason of its own). ``summary`` is what the method recorded (``run.summary``)."""
+    method ended for a reason of its own). ``spent_budget`` is the recorder's
+    (:attr:`~wnepo.recording.EpisodeRecorder.spent_budget`), ``summary`` what the method recorded
+    (``run.summary``)."""
     if summary.get("stopped_by_time_limit"):
         return "algo.time_limit_s"
-    if episodes >= int(cfg.budget.episodes):
-        return "budget.episodes"
-    if cfg.budget.env_steps is not None and env_steps >= int(cfg.budget.env_steps):
-        return "budget.env_steps"
+    if spent_budget is not None:
+        return spent_budget
     limit = OmegaConf.select(cfg, "expert.episodes_per_condition")
     conditions = OmegaConf.select(cfg, "algo.num_conditions")
     if limit is not None and conditions is not None and summary.get("expert_episodes") == int(limit) * int(conditions):

@@ -202,6 +202,8 @@ class MPCEpisodeSource:
         if self.holdout and (self.limit is None or self.holdout >= self.limit):
             raise ValueError(f"expert.holdout_episodes={self.holdout} needs expert.episodes_per_condition above it "
                              f"(got {self.limit})")
+        #: A condition's episodes from this index on are held out (None: none is).
+        self.holdout_start = self.limit - self.holdout if self.holdout else None
         folder = self.expert_group.get("cache_dir")
         self.cache = EpisodeCache(folder) if folder else None
         self.counts = [0] * self.num_conditions
@@ -228,7 +230,7 @@ class MPCEpisodeSource:
     def held_out(self, condition: int) -> bool:
         """Whether condition ``condition``'s next episode is one of its last ``expert.holdout_episodes`` (of
         ``expert.episodes_per_condition``): held out from training."""
-        return bool(self.holdout) and self.counts[condition] >= self.limit - self.holdout
+        return self.holdout_start is not None and self.counts[condition] >= self.holdout_start
 
     def next_episode(self, condition: int):
         """Condition ``condition``'s next expert episode: ``(episode, report, from_cache)``.
@@ -297,7 +299,8 @@ class MPCEpisodeSource:
 
     def summary(self) -> dict:
         """``results.json``'s record of the expert: its name, the episodes per condition and their origin."""
-        held_out = sum(max(0, n - (self.limit - self.holdout)) for n in self.counts) if self.holdout else 0
+        start = self.holdout_start
+        held_out = 0 if start is None else sum(max(0, n - start) for n in self.counts)
         return {"expert": "mpc", "expert_episodes": sum(self.counts), "expert_episodes_computed": self.computed,
                 "expert_episodes_cached": self.cached, "expert_episodes_held_out": held_out}
 

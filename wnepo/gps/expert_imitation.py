@@ -123,12 +123,20 @@ class ExpertImitationTrainer:
         #: The held-out expert steps so far: ``observation (N, dO)`` and ``expert_mean (N, dU)``.
         self.holdout: TensorDictBase | None = None
 
-    def _hold_out(self, episode: TensorDictBase) -> TensorDictBase:
-        """``episode`` with its targets (as :meth:`_store` gives them), kept in :attr:`holdout`, not in the buffer."""
+    @staticmethod
+    def _with_targets(episode: TensorDictBase) -> TensorDictBase:
+        """A shallow copy of ``episode`` with Eq. 25's ``expert_mean (L, dU)`` and ``expert_precision (L, dU, dU)``
+        and the repaired ``expert_cov (L, dU, dU)`` float64 (for :meth:`policy_kl`; the buffer does not keep it)."""
         episode = episode.clone(False)
-        mean, _, cov = expert_targets(episode)
+        mean, precision, cov = expert_targets(episode)
         episode.set("expert_mean", mean)
+        episode.set("expert_precision", precision)
         episode.set("expert_cov", cov)
+        return episode
+
+    def _hold_out(self, episode: TensorDictBase) -> TensorDictBase:
+        """``episode`` with its targets (:meth:`_with_targets`), kept in :attr:`holdout`, not in the buffer."""
+        episode = self._with_targets(episode)
         steps = episode.select("observation", "expert_mean")
         self.holdout = steps if self.holdout is None else torch.cat([self.holdout, steps])
         return episode
@@ -142,12 +150,9 @@ class ExpertImitationTrainer:
 
     def _store(self, episode: TensorDictBase) -> TensorDictBase:
         steps = episode.shape[0]
-        episode = episode.clone(False)
-        mean, precision, cov = expert_targets(episode)
-        episode.set("expert_mean", mean)
-        episode.set("expert_precision", precision)
-        episode.set("expert_cov", cov)  # the repaired C_t (float64) for policy_kl; the buffer does not keep it
-        behaviour = torch.distributions.MultivariateNormal(mean.to(torch.float64), covariance_matrix=cov)
+        episode = self._with_targets(episode)
+        behaviour = torch.distributions.MultivariateNormal(episode.get("expert_mean").to(torch.float64),
+                                                           covariance_matrix=episode.get("expert_cov"))
         episode.set("action_log_prob", behaviour.log_prob(episode.get("action").to(torch.float64)).to(torch.float32))
         episode.set(TRAJ_SOURCE_KEY, torch.full((steps,), SOURCE_CONTROLLER, dtype=torch.int64))
         episode.set(("collector", "traj_ids"),
