@@ -28,6 +28,10 @@ algo:
     policy_batch_size: 500    # paper's mini-batch
     policy_lr: 1.0e-3         # Adam, the regression (cbfinn/gps 1e-3)
     policy_weight_decay: 0.0
+    imitation_weights: precision  # the regression's weights: precision (Eq. 25, C_t^-1) | clipped | uniform (plain
+                                  # least squares); under Eq. 25 1 % of an MPC expert's steps carry most of the loss
+                                  # (RESULTS.md, "Why the imitation does not fit"); Eq. 24's sigma uses C_t^-1 always
+    precision_clip: 100.0         # clipped: eigenvalues capped at this multiple of the set's median eigenvalue
     policy_prior: true        # GMM prior for the policy's linearisation (reference §3.5)
     regularization: 1.0e-6    # ridge of the linearisation
     evaluate_policy: true     # one noise-free policy rollout per condition and iteration (logged, not training)

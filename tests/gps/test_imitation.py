@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch import nn
 
-from wnepo.gps import rmse, train_policy_mean
+from wnepo.gps import loss_precisions, rmse, train_policy_mean
 from wnepo.policies import GaussianActor
 
 F64 = torch.float64
@@ -156,3 +156,48 @@ def test_bad_inputs_are_named():
         train_policy_mean(actor, obs, tgt, P, opt, epochs=1, batch_size=0)
     with pytest.raises(ValueError, match="weights"):
         train_policy_mean(actor, obs, tgt, P, opt, weights=-torch.ones(10), **kw)
+
+
+def test_clipped_precisions_cap_the_eigenvalues_at_the_median_multiple():
+    """Oracle: for P_i = Q D_i Qᵀ the clipped set is Q min(D_i, clip·median(D)) Qᵀ (median over every
+    eigenvalue of the set); "precision" is the identity map and "uniform" gives I."""
+    g = gen(7)
+    Q, _ = torch.linalg.qr(torch.randn(3, 3, generator=g, dtype=F64))
+    D = torch.exp(4.0 * torch.randn(50, 3, generator=g, dtype=F64))  # eigenvalues spread over ~1e±8
+    P = Q @ torch.diag_embed(D) @ Q.T
+    expected = Q @ torch.diag_embed(D.clamp(max=10.0 * float(D.flatten().median()))) @ Q.T
+    torch.testing.assert_close(loss_precisions(P, "clipped", clip=10.0), expected, rtol=1e-8, atol=1e-8)
+    assert torch.equal(loss_precisions(P, "precision"), P)
+    torch.testing.assert_close(loss_precisions(P, "uniform"), torch.eye(3, dtype=F64).expand(50, 3, 3))
+    with pytest.raises(ValueError, match="weighting='magic' is unknown"):
+        loss_precisions(P, "magic")
+    with pytest.raises(ValueError, match="clip must be > 0"):
+        loss_precisions(P, "clipped", clip=0.0)
+
+
+def test_uniform_weights_reach_least_squares_and_eq25_the_precision_weighted_solution():
+    """A linear mean trained to convergence on a target it cannot represent lands on the closed forms: ordinary
+    least squares with "uniform", and per action dimension the weighted least squares with weights P_i[d, d]
+    under Eq. 25 (diagonal precisions, 5 of 60 samples 10⁴ times more precise). Least squares has the lowest
+    unweighted RMSE of any linear mean, so Eq. 25's weighting costs RMSE where the model cannot fit every
+    sample; this is the measured failure of the MPC expert's imitation (RESULTS.md)."""
+    g = gen(11)
+    N, dO, dU = 60, 3, 2
+    obs = torch.randn(N, dO, generator=g, dtype=F64)
+    tgt = torch.sin(3.0 * obs[:, :dU]) + 0.3 * torch.randn(N, dU, generator=g, dtype=F64)
+    diag = torch.ones(N, dU, dtype=F64)
+    diag[:5] = 1e4
+    P = torch.diag_embed(diag)
+    ols = torch.linalg.lstsq(obs, tgt).solution
+    wls = torch.stack([torch.linalg.lstsq(obs * diag[:, d:d + 1].sqrt(), tgt[:, d:d + 1] * diag[:, d:d + 1].sqrt())
+                       .solution[:, 0] for d in range(dU)], dim=1)
+    fitted = {}
+    for weighting in ("uniform", "precision"):
+        actor = LinearMean(dO, dU).double()
+        opt = torch.optim.Adam(actor.parameters(), lr=0.02)
+        history = train_policy_mean(actor, obs, tgt, loss_precisions(P, weighting), opt, epochs=1500, batch_size=N,
+                                    generator=gen(0))
+        fitted[weighting] = (actor.W.detach(), history[-1])
+    torch.testing.assert_close(fitted["uniform"][0], ols, rtol=0, atol=2e-3)
+    torch.testing.assert_close(fitted["precision"][0], wls, rtol=0, atol=2e-3)
+    assert fitted["uniform"][1] < fitted["precision"][1] - 0.01

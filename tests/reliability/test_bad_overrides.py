@@ -57,6 +57,8 @@ BAD = [
     (["algo=ilqg", "algo.prior.max_clusters=2.5"], ["algo.prior.max_clusters=2.5", "int"]),
     (["algo=gps", "algo.badmm.target_form=magic"], ["algo.badmm.target_form='magic'", "derived"]),
     (["algo=gps", "algo.badmm.dual_rate=fast"], ["algo.badmm.dual_rate='fast'", "float"]),
+    (["algo=gps", "algo.badmm.imitation_weights=magic"], ["algo.badmm.imitation_weights='magic'", "uniform"]),
+    (["algo=gps", "algo.badmm.precision_clip=0"], ["algo.badmm.precision_clip=0", "> 0"]),
     (["algo=wnepo", "algo.switch_tol=-1"], ["algo.switch_tol=-1", ">= 0"]),
     (["algo=wnepo", "buffer=fifo"], ["buffer.kind='fifo'", "weighted"]),
     (["buffer.alpha=[1,x,2]"], ["buffer.alpha[1]='x'", "float"]),

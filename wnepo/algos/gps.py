@@ -50,6 +50,7 @@ from wnepo.buffers import (
 )
 from wnepo.errors import ConfigError, is_int, is_number, require
 from wnepo.gps.badmm import NU_SCHEDULES, TARGET_FORMS
+from wnepo.gps.imitation import IMITATION_WEIGHTS
 from wnepo.gps.trainer import (
     BUFFER_KEYS,
     GPSIterationLog,
@@ -84,7 +85,11 @@ def validate_badmm_config(cfg: DictConfig) -> None:
             f"algo.badmm.nu_schedule={b.get('nu_schedule')!r} is unknown; valid: {', '.join(NU_SCHEDULES)}")
     for key in ("dual_rate", "ent_reg", "policy_weight_decay"):
         require(is_number(b.get(key)) and b.get(key) >= 0, f"algo.badmm.{key}={b.get(key)!r} must be a number >= 0")
-    for key in ("init_nu", "policy_lr", "nu_increase", "nu_decrease", "min_nu", "max_nu", "regularization"):
+    require(b.get("imitation_weights", "precision") in IMITATION_WEIGHTS,
+            f"algo.badmm.imitation_weights={b.get('imitation_weights')!r} is unknown; valid: "
+            f"{', '.join(IMITATION_WEIGHTS)}")
+    for key in ("init_nu", "policy_lr", "nu_increase", "nu_decrease", "min_nu", "max_nu", "regularization",
+                "precision_clip"):
         require(is_number(b.get(key)) and b.get(key) > 0, f"algo.badmm.{key}={b.get(key)!r} must be a number > 0")
     require(b.min_nu <= b.init_nu <= b.max_nu,
             f"algo.badmm.init_nu={b.init_nu!r} must lie in [min_nu, max_nu] = [{b.min_nu}, {b.max_nu}]")

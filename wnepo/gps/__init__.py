@@ -33,10 +33,11 @@ from .badmm import (
     precision_weighted_loss,
     update_nu,
 )
-from .imitation import rmse, train_policy_mean
+from .imitation import IMITATION_WEIGHTS, loss_precisions, rmse, train_policy_mean
 from .policy_fit import PolicyPriorGMM, linearize_policy
 
 __all__ = [
+    "IMITATION_WEIGHTS",
     "NU_SCHEDULES",
     "TARGET_FORMS",
     "PolicyPriorGMM",
@@ -46,6 +47,7 @@ __all__ = [
     "linearize_policy",
     "policy_covariance",
     "policy_targets",
+    "loss_precisions",
     "precision_weighted_loss",
     "rmse",
     "train_policy_mean",

@@ -24,9 +24,56 @@ from wnepo.faults import FaultCounter
 
 from .badmm import _expect, _finite, _tensor, _weighted_quadratic
 
-__all__ = ["rmse", "train_policy_mean"]
+__all__ = ["IMITATION_WEIGHTS", "loss_precisions", "rmse", "train_policy_mean"]
 
 _EVAL_CHUNK = 65536
+
+#: The weightings of the imitation loss (``algo.badmm.imitation_weights``, :func:`loss_precisions`).
+IMITATION_WEIGHTS = ("precision", "clipped", "uniform")
+
+
+def loss_precisions(precisions: torch.Tensor, weighting: str = "precision", clip: float = 100.0) -> torch.Tensor:
+    """The weights P_i that the regression of :func:`train_policy_mean` uses, from the controllers' C_i⁻¹.
+
+    * ``"precision"``: C_i⁻¹ itself, Eq. 25 as printed.
+    * ``"clipped"``: each C_i⁻¹ with its eigenvalues capped at ``clip`` × the median eigenvalue over the whole
+      set (eigenvectors kept). Measured on the MPC expert's episodes (``benchmarks/RESULTS.md``, "Why the
+      imitation does not fit"): tr C_t⁻¹ has a median of 32 and a 99th percentile of 5·10⁵, so under Eq. 25 1 %
+      of the steps carry most of the loss and the other 99 % are barely fitted.
+    * ``"uniform"``: the identity, plain least squares on the targets.
+
+    Eq. 24's covariance is computed from the controllers' precisions either way (:func:`~wnepo.gps.trainer.
+    fit_policy`); only the mean's loss changes.
+
+    Args:
+        precisions: ``(N, dU, dU)`` symmetric positive-definite C_i⁻¹.
+        weighting: one of :data:`IMITATION_WEIGHTS`.
+        clip: ``"clipped"``'s cap as a multiple of the median eigenvalue (> 0).
+
+    Returns:
+        ``(N, dU, dU)`` in ``precisions``' dtype.
+
+    Example:
+        >>> import torch
+        >>> P = torch.diag_embed(torch.tensor([[1.0, 1.0], [1.0, 1e6]]))
+        >>> loss_precisions(P, "clipped", clip=10.0).diagonal(dim1=-2, dim2=-1)
+        tensor([[ 1.,  1.],
+                [ 1., 10.]])
+    """
+    if weighting not in IMITATION_WEIGHTS:
+        raise ValueError(f"weighting={weighting!r} is unknown; valid: {', '.join(IMITATION_WEIGHTS)}")
+    P = _tensor("precisions", precisions)
+    if P.ndim != 3 or P.shape[-1] != P.shape[-2]:
+        raise ValueError(f"precisions must be (N, dU, dU), got {tuple(P.shape)}")
+    if weighting == "precision":
+        return P
+    if weighting == "uniform":
+        return torch.eye(P.shape[-1], dtype=P.dtype, device=P.device).expand_as(P).clone()
+    if not clip > 0:
+        raise ValueError(f"clip must be > 0, got {clip}")
+    evals, evecs = torch.linalg.eigh(0.5 * (P + P.transpose(-1, -2)).to(torch.float64))
+    evals = evals.clamp(max=float(clip) * float(evals.median()))
+    return (evecs @ torch.diag_embed(evals) @ evecs.transpose(-1, -2)).to(P.dtype)
 
 
 def rmse(a: torch.Tensor, b: torch.Tensor) -> float:

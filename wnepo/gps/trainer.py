@@ -51,7 +51,7 @@ from wnepo.envs.runtime_state import capture_env_state, restore_env_state
 from wnepo.experts.ilqg import CaptureWarnings, IterationLog, Samples
 from wnepo.faults import FaultCounter, RunFault
 from wnepo.gps.badmm import dual_step, gaussian_kl, policy_covariance, policy_targets, update_nu
-from wnepo.gps.imitation import train_policy_mean
+from wnepo.gps.imitation import loss_precisions, train_policy_mean
 from wnepo.gps.policy_fit import PolicyPriorGMM, linearize_policy
 
 #: Keys every buffered step keeps: the PPO loss's inputs, the collector's trajectory ids, the source, and what
@@ -85,6 +85,9 @@ class BADMMSettings:
         policy_batch_size: mini-batch of the regression.
         policy_lr: Adam's learning rate for the regression.
         policy_weight_decay: Adam's weight decay.
+        imitation_weights: the regression's weights, ``"precision"`` (Eq. 25), ``"clipped"`` or ``"uniform"``
+            (:func:`~wnepo.gps.imitation.loss_precisions`).
+        precision_clip: ``"clipped"``'s cap, a multiple of the median eigenvalue of the precisions.
         policy_prior: fit the policy linearisation with a GMM prior.
         prior_max_clusters, prior_min_samples_per_cluster, prior_max_samples, prior_strength,
             prior_max_iterations: that prior.
@@ -107,6 +110,8 @@ class BADMMSettings:
     policy_batch_size: int = 500
     policy_lr: float = 1e-3
     policy_weight_decay: float = 0.0
+    imitation_weights: str = "precision"
+    precision_clip: float = 100.0
     policy_prior: bool = True
     prior_max_clusters: int = 20
     prior_min_samples_per_cluster: int = 40
@@ -213,10 +218,12 @@ def fit_policy(actor, optimizer, observations: torch.Tensor, target: torch.Tenso
                settings: BADMMSettings, *, generator: torch.Generator,
                faults: FaultCounter) -> tuple[list[float], torch.Tensor]:
     """The policy step of Eq. 24-25 on ``N`` steps: the mean regressed on ``target (N, dU)`` weighted by
-    ``precision (N, dU, dU)``, then the state-independent σ of Eq. 24 (clamped to the actor's bounds) set in
-    the actor. Returns the RMSE after each epoch and Σ^π ``(dU, dU)`` float64 (diagonal)."""
+    ``precision (N, dU, dU)`` (as ``settings.imitation_weights`` makes it, :func:`~wnepo.gps.imitation.
+    loss_precisions`), then the state-independent σ of Eq. 24 (from ``precision`` itself, clamped to the actor's
+    bounds) set in the actor. Returns the RMSE after each epoch and Σ^π ``(dU, dU)`` float64 (diagonal)."""
+    weights = loss_precisions(precision, settings.imitation_weights, settings.precision_clip)
     rmses = train_policy_mean(actor, observations.to(torch.float32), target.to(torch.float32),
-                              precision.to(torch.float32), optimizer, epochs=settings.policy_epochs,
+                              weights.to(torch.float32), optimizer, epochs=settings.policy_epochs,
                               batch_size=settings.policy_batch_size, generator=generator, faults=faults)
     cov = policy_covariance(precision, ent_reg=settings.ent_reg)
     net = actor.net
