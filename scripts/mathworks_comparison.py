@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wnepo.reporting import moving_mean, read_csv_rows
+from wnepo.reporting import method_id, moving_mean, read_csv_rows
 
 TAIL = 250
 FULL_STEPS = 400
@@ -55,7 +55,8 @@ def measure(run: Path) -> dict:
     returns = np.array([float(r["return"]) for r in rows])
     steps = np.array([int(float(r["steps"])) for r in rows])
     full = np.flatnonzero(steps >= FULL_STEPS)
-    return {"run": run.name, "group": f"{results['algo']}+{results.get('buffer')}", "episodes": len(rows),
+    group = method_id(str(results["algo"]), None, results.get("buffer"), results.get("buffer_capacity_transitions"))
+    return {"run": run.name, "group": group, "episodes": len(rows),
             "env_steps": int(results["env_steps"]), "tail_return": float(returns[-TAIL:].mean()),
             "tail_full_share": float((steps[-TAIL:] >= FULL_STEPS).mean()),
             "first_full_episode": int(full[0]) + 1 if full.size else None,

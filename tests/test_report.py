@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from wnepo.reporting import convergence_episode, count_touchdowns, main, moving_mean, walk_touchdowns
+from wnepo.reporting import convergence_episode, count_touchdowns, main, method_id, moving_mean, walk_touchdowns
 from wnepo.reporting.figures import FIG8_SPAN_RATIO, _pyplot, span_panels
 
 FIGURES = ("fig4.png", "fig5.png", "fig6.png", "fig7.png", "fig8.png")
@@ -149,7 +149,7 @@ def _walk(right, left):
 
 def make_run(sweep, name, *, algo, seed, distance=None, fall_rate=0.0, effort=10.0, returns=None, walk=None,
              env="biped", results_text=None, iterations=None, imitation=None, video=None, expert=None, buffer=None,
-             walks_from=None):
+             walks_from=None, buffer_transitions=None):
     run = sweep / name
     (run / ".hydra").mkdir(parents=True)
     expert_block = f"expert:\n  name: {expert}\n" if expert else ""
@@ -162,7 +162,8 @@ def make_run(sweep, name, *, algo, seed, distance=None, fall_rate=0.0, effort=10
             "algo": algo, "env": env, "seed": seed, "episodes": len(returns), "env_steps": 400 * len(returns),
             "eval_distance_m_mean": distance, "eval_distance_m_std": 0.1, "eval_return_mean": 100.0,
             "eval_fall_rate": fall_rate, "eval_effort_mean": effort, **({"expert": expert} if expert else {}),
-            **({"buffer": buffer} if buffer else {})}))
+            **({"buffer": buffer} if buffer else {}),
+            **({"buffer_capacity_transitions": buffer_transitions} if buffer_transitions else {})}))
     if returns is not None:  # walks_from: episodes of 4 m from this one on, else 0 m (all of 400 steps)
         _write_csv(run / "curve.csv", [{"episode": e, "env_steps": 400 * e, "source": "policy", "return": r,
                                         "distance_m": 4.0 if walks_from and e >= walks_from else 0.0,
@@ -361,6 +362,31 @@ def test_off_policy_runs_are_one_method_per_buffer_beyond_the_paper(tmp_path):
     assert set(rows) == {"ppo", "td3+fifo", "td3+weighted"}  # PPO's buffer entry names no variant
     assert rows["td3+weighted"]["label"] == "TD3 (weighted buffer; beyond the paper)"
     assert float(rows["td3+fifo"]["distance_m_mean"]) == 2.0
+
+
+def test_an_off_policy_run_with_another_buffer_size_is_a_method_of_its_own(tmp_path):
+    """MathWorks' 1e6 FIFO beside the comparison's 1e5 ones: not averaged into ``td3+fifo``."""
+    sweep = tmp_path / "sweep"
+    for seed, distance in ((0, 2.0), (1, 4.0)):
+        make_run(sweep, f"td3_fifo_biped_s{seed}", algo="td3", seed=seed, distance=distance, returns=[1.0, 2.0],
+                 buffer="fifo", buffer_transitions=100_000)
+    make_run(sweep, "td3_fifo1e6_biped_s0", algo="td3", seed=0, distance=5.0, returns=[1.0, 2.0], buffer="fifo",
+             buffer_transitions=1_000_000)
+    assert main([str(sweep)]) == 0
+    rows = {r["method"]: r for r in read_table(sweep / "report" / "table3.csv") if r["source"] == "measured"}
+    assert set(rows) == {"td3+fifo", "td3+fifo1e6"}
+    assert float(rows["td3+fifo"]["distance_m_mean"]) == 3.0 and float(rows["td3+fifo1e6"]["distance_m_mean"]) == 5.0
+    assert rows["td3+fifo1e6"]["label"] == "TD3 (FIFO buffer of 1e6 transitions; beyond the paper)"
+
+
+@pytest.mark.parametrize(("args", "expected"), [
+    (("td3", None, "fifo", None), "td3+fifo"), (("td3", None, "fifo", 100_000), "td3+fifo"),
+    (("sac", None, "weighted", 1_000_000), "sac+weighted1e6"), (("td3", None, "fifo", 250_000), "td3+fifo250000"),
+    (("td3", None, "fifo", 20_000), "td3+fifo2e4"), (("ppo", None, "weighted", 1_000_000), "ppo"),
+    (("gps", "mpc", None, None), "gps+mpc"),
+])
+def test_method_ids(args, expected):
+    assert method_id(*args) == expected
 
 
 def test_time_to_walk_and_wnepos_sample_efficiency_over_ppo_seed_by_seed(tmp_path):

@@ -229,7 +229,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
         plot_learning_curve(recorder.history, run_dir / "curve.png",
                             title=f"{cfg.algo.name} on {cfg.env.name}, seed {cfg.seed}")
     write_run_figures(run_dir, method_id(cfg.algo.name, OmegaConf.select(cfg, "expert.name"),
-                                         OmegaConf.select(cfg, "buffer.kind")),
+                                         OmegaConf.select(cfg, "buffer.kind"),
+                                         OmegaConf.select(cfg, "algo.buffer_transitions")),
                       f"{algo.run_label}, seed {cfg.seed}")  # fig4.png, fig5.png where the method logs iterations
     start = time.perf_counter()
     write_walk(algo, cfg, run_dir, env_options)

@@ -15,6 +15,9 @@ EXPERT_LABELS = {"mpc": "MPC expert", "weighted": "weighted buffer; beyond the p
                  "fifo": "FIFO buffer; beyond the paper"}
 #: Methods beyond the paper whose report rows are one per buffer (``td3+weighted``, ``td3+fifo``...).
 BUFFER_METHODS = ("td3", "sac")
+#: The buffer size of the off-policy comparison (``algo.buffer_transitions`` in ``conf/algo/td3.yaml``); a run
+#: with another size is a method of its own, its size in the id (``td3+fifo1e6``, MathWorks' buffer).
+COMPARISON_BUFFER_TRANSITIONS = 100_000
 #: Table 3 of the paper: (distance m, average steps for task completion, convergence episodes); None where
 #: the paper writes "Failure" / "Not converged".
 PAPER_TABLE3 = {"ilqg": (4.56, 77.9, 1100), "gps": (4.49, 78.0, 1400), "we_gps": (4.51, 78.2, 1300),
@@ -22,12 +25,20 @@ PAPER_TABLE3 = {"ilqg": (4.56, 77.9, 1100), "gps": (4.49, 78.0, 1400), "we_gps":
                 "gps_ppo": (2.63, None, None)}
 
 
-def method_id(algo: str | None, expert: str | None, buffer: str | None = None) -> str | None:
+def method_id(algo: str | None, expert: str | None, buffer: str | None = None,
+              buffer_transitions: int | None = None) -> str | None:
     """The method a run belongs to in the report: its ``algo``, or ``ALGO+EXPERT`` when it ran with another
     expert than the default (``"gps+mpc"`` for ``algo=gps expert=mpc``), so that one report can hold both; for
-    the off-policy methods (:data:`BUFFER_METHODS`) ``ALGO+BUFFER`` (``"td3+weighted"``, ``"td3+fifo"``)."""
+    the off-policy methods (:data:`BUFFER_METHODS`) ``ALGO+BUFFER`` (``"td3+weighted"``, ``"td3+fifo"``), with
+    the buffer's size appended where it is not :data:`COMPARISON_BUFFER_TRANSITIONS` (``"td3+fifo1e6"``).
+
+    Example:
+        >>> method_id("td3", None, "fifo", 1_000_000), method_id("td3", None, "fifo", 100_000)
+        ('td3+fifo1e6', 'td3+fifo')
+    """
     if algo in BUFFER_METHODS and buffer:
-        return f"{algo}+{buffer}"
+        size = "" if buffer_transitions in (None, COMPARISON_BUFFER_TRANSITIONS) else _size_tag(int(buffer_transitions))
+        return f"{algo}+{buffer}{size}"
     if algo is None or expert in (None, "lqr"):
         return algo
     return f"{algo}+{expert}"
@@ -44,7 +55,18 @@ def method_order(algos: Iterable[str]) -> list[str]:
     return ordered + sorted(algos - set(ordered))
 
 
+def _size_tag(transitions: int) -> str:
+    """``1000000 -> "1e6"``; a size that is not one digit times a power of ten stays as it is (``"250000"``)."""
+    mantissa, exponent = f"{transitions:.0e}".split("e")
+    return f"{mantissa}e{int(exponent)}" if int(mantissa) * 10 ** int(exponent) == transitions else str(transitions)
+
+
 def label(algo: str) -> str:
+    """The method's name in tables and legends: ``"GPS (MPC expert)"``, ``"TD3 (FIFO buffer; beyond the
+    paper)"``, ``"TD3 (FIFO buffer of 1e6 transitions; beyond the paper)"``."""
     base, _, expert = algo.partition("+")
     name = LABELS.get(base, base)
+    for kind, kind_label in (("weighted", "weighted"), ("fifo", "FIFO")):
+        if base in BUFFER_METHODS and expert.startswith(kind) and expert != kind:
+            return f"{name} ({kind_label} buffer of {expert[len(kind):]} transitions; beyond the paper)"
     return f"{name} ({EXPERT_LABELS.get(expert, expert)})" if expert else name

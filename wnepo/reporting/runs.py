@@ -98,7 +98,8 @@ def _read_run_config(run: Run) -> None:
     try:
         config = yaml.safe_load(config_path.read_text()) or {}
         run.algo = method_id((config.get("algo") or {}).get("name"), (config.get("expert") or {}).get("name"),
-                             (config.get("buffer") or {}).get("kind"))
+                             (config.get("buffer") or {}).get("kind"),
+                             (config.get("algo") or {}).get("buffer_transitions"))
         run.env = (config.get("env") or {}).get("name")
         run.seed = config.get("seed")
     except (yaml.YAMLError, AttributeError) as err:
@@ -138,7 +139,8 @@ def load_run(path: Path, root: Path, *, threshold: float = CONTACT_THRESHOLD_N, 
         return run.fail("corrupt_results", f"{name}/results.json: eval_distance_m_mean must be a number and "
                                            f"eval_fall_rate a number or null")
     run.results = results
-    run.algo = method_id(str(results["algo"]), results.get("expert"), results.get("buffer"))
+    run.algo = method_id(str(results["algo"]), results.get("expert"), results.get("buffer"),
+                         results.get("buffer_capacity_transitions"))
     run.env = str(results["env"])
     run.seed = results.get("seed", run.seed)
 
