@@ -50,6 +50,16 @@ def load_episodes(folder: Path) -> list[tuple[torch.Tensor, torch.Tensor, torch.
     return out
 
 
+def step_chatter(targets: list[torch.Tensor]) -> float:
+    """RMSE of each μ^p_t ``(L, dU)`` against the mean of its neighbours μ^p_{t−1} and μ^p_{t+1}, over every
+    interior step: the step-to-step alternation of the expert's actions. Over one 25 ms step the state moves
+    little, so a policy that is a smooth function of the observation cannot follow this part of the law; it
+    is a rough floor for the imitation RMSE."""
+    mid = torch.cat([m[1:-1] for m in targets if m.shape[0] > 2])
+    around = torch.cat([0.5 * (m[:-2] + m[2:]) for m in targets if m.shape[0] > 2])
+    return rmse(around, mid)
+
+
 def fit(train, held, weighting: str, epochs: int, *, clip: float, seed: int, hidden=(300, 400), lr=1e-3,
         batch_size=500) -> dict:
     obs, target, precision = (torch.cat([ep[i] for ep in train]) for i in range(3))
@@ -111,6 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(episodes)} expert episodes; {args.holdout} held out ({held_target.shape[0]} steps); "
           f"predicting the training mean gives a held-out RMSE of {null:.3f}")
     print("tr C_t^-1 over the training steps: " + ", ".join(f"{k} {v:.3g}" for k, v in spread.items()))
+    chatter = step_chatter([ep[1] for ep in episodes])
+    print(f"the expert's chatter (RMSE of mu_t against the mean of mu_t-1 and mu_t+1): {chatter:.3f}")
     print(f"{'weighting':10s} {'episodes':>8s} {'epochs':>6s} {'train RMSE':>10s} {'held-out RMSE':>13s}")
     rows = []
     for weighting in weights:
@@ -124,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"episodes": len(episodes), "holdout_episodes": args.holdout,
                                         "seed": args.seed, "clip": args.clip, "null_holdout_rmse": round(null, 4),
+                                        "step_chatter": round(chatter, 4),
                                         "precision_trace": spread, "fits": rows}, indent=2) + "\n")
     return 0
 

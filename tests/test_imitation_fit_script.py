@@ -52,6 +52,14 @@ def test_the_table_has_one_row_per_weighting_size_and_epoch_count(tmp_path, caps
     # tr C^-1 = 2 / (1 + i): the spread printed is the training episodes' own
     assert 0 < report["precision_trace"]["q0"] <= report["precision_trace"]["q100"] <= 2.0
     assert "held out" in capsys.readouterr().out
+    assert report["step_chatter"] >= 0
+
+
+def test_step_chatter_against_a_hand_computation():
+    """μ = [0, 1, 0, 1]: each interior step is 1 away from its neighbours' mean; a straight line has none."""
+    chatter = _script().step_chatter
+    assert chatter([torch.tensor([[0.0], [1.0], [0.0], [1.0]])]) == pytest.approx(1.0)
+    assert chatter([torch.arange(5.0).reshape(5, 1), torch.ones(2, 1)]) == pytest.approx(0.0)
 
 
 @pytest.mark.parametrize(("args", "message"), [
