@@ -201,3 +201,33 @@ def test_uniform_weights_reach_least_squares_and_eq25_the_precision_weighted_sol
     torch.testing.assert_close(fitted["uniform"][0], ols, rtol=0, atol=2e-3)
     torch.testing.assert_close(fitted["precision"][0], wls, rtol=0, atol=2e-3)
     assert fitted["uniform"][1] < fitted["precision"][1] - 0.01
+
+
+def test_fit_policy_regresses_on_the_chosen_weights_and_keeps_eq24_on_the_precisions():
+    """``algo.badmm.imitation_weights=uniform`` trains the mean exactly as :func:`train_policy_mean` on identity
+    weights, while Σ^π (Eq. 24) is still the inverse mean of the controllers' precisions in both cases."""
+    from wnepo.gps.trainer import BADMMSettings, fit_policy, policy_step_state
+
+    g = gen(5)
+    obs = torch.randn(50, 4, generator=g)
+    tgt = torch.randn(50, 2, generator=g, dtype=F64).clamp(-1, 1)
+    P = random_precisions(g, 50, 2, 3.0)
+    results = {}
+    for weighting in ("precision", "uniform", "reference"):
+        torch.manual_seed(0)
+        actor = GaussianActor(4, 2, hidden_sizes=(8,))
+        settings = BADMMSettings(policy_epochs=3, policy_batch_size=16,
+                                 imitation_weights="uniform" if weighting == "reference" else weighting)
+        _, optimizer, generator, faults = policy_step_state(settings, actor, 4, 0, 10)
+        if weighting == "reference":
+            history = train_policy_mean(actor, obs, tgt, torch.eye(2, dtype=F64).expand(50, 2, 2), optimizer,
+                                        epochs=3, batch_size=16, generator=generator)
+            cov = None
+        else:
+            history, cov = fit_policy(actor, optimizer, obs, tgt, P, settings, generator=generator, faults=faults)
+        results[weighting] = (history, cov)
+    assert results["uniform"][0] == pytest.approx(results["reference"][0], rel=1e-6)
+    assert results["uniform"][0] != pytest.approx(results["precision"][0], rel=1e-3)
+    expected = torch.diag(torch.linalg.inv(P.mean(0)).diagonal())
+    torch.testing.assert_close(results["uniform"][1], expected, rtol=1e-5, atol=1e-7)
+    torch.testing.assert_close(results["precision"][1], expected, rtol=1e-5, atol=1e-7)
