@@ -1,0 +1,9 @@
+- env=biped_mathworks
+- algo=td3
+- buffer=fifo
+- algo.buffer_transitions=1000000
+- seed=0
+- budget.episodes=2000
+- budget.env_steps=null
+- algo.updates_per_step=1.0
+- algo.time_limit_s=6000
