@@ -1,0 +1,10 @@
+- +experiment=paper
+- env=biped_mathworks
+- algo=gps
+- expert=mpc
+- expert.episodes_per_condition=5
+- expert.holdout_episodes=1
+- expert.walking.balance=500
+- expert.cache_dir=outputs/mpc_cache_b500
+- seed=0
+- algo.badmm.imitation_weights=uniform
