@@ -52,7 +52,7 @@ def test_the_table_has_one_row_per_weighting_size_and_epoch_count(tmp_path, caps
     # tr C^-1 = 2 / (1 + i): the spread printed is the training episodes' own
     assert 0 < report["precision_trace"]["q0"] <= report["precision_trace"]["q100"] <= 2.0
     assert "held out" in capsys.readouterr().out
-    assert report["step_chatter"] >= 0
+    assert report["step_chatter"] > 0  # random states under a fixed law: the targets change every step
 
 
 def test_step_chatter_against_a_hand_computation():

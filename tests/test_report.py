@@ -384,6 +384,10 @@ def test_an_off_policy_run_with_another_buffer_size_is_a_method_of_its_own(tmp_p
     (("sac", None, "weighted", 1_000_000), "sac+weighted1e6"), (("td3", None, "fifo", 250_000), "td3+fifo250000"),
     (("td3", None, "fifo", 20_000), "td3+fifo2e4"), (("ppo", None, "weighted", 1_000_000), "ppo"),
     (("gps", "mpc", None, None), "gps+mpc"),
+    # as YAML and JSON may give them: strings, whole floats; anything else names no size
+    (("td3", None, "fifo", "1e6"), "td3+fifo1e6"), (("td3", None, "fifo", "100000"), "td3+fifo"),
+    (("td3", None, "fifo", 1e6), "td3+fifo1e6"), (("td3", None, "fifo", True), "td3+fifo"),
+    (("td3", None, "fifo", "lots"), "td3+fifo"), (("td3", None, "fifo", 1.5), "td3+fifo"),
 ])
 def test_method_ids(args, expected):
     assert method_id(*args) == expected

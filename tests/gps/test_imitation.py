@@ -173,6 +173,8 @@ def test_clipped_precisions_cap_the_eigenvalues_at_the_median_multiple():
         loss_precisions(P, "magic")
     with pytest.raises(ValueError, match="clip must be > 0"):
         loss_precisions(P, "clipped", clip=0.0)
+    with pytest.raises(ValueError, match="median eigenvalue is 0"):
+        loss_precisions(torch.zeros(4, 3, 3, dtype=F64), "clipped")
 
 
 def test_uniform_weights_reach_least_squares_and_eq25_the_precision_weighted_solution():

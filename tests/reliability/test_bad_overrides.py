@@ -111,3 +111,18 @@ def test_on_the_command_line_a_bad_override_exits_2_with_one_line_and_no_traceba
              and "warnings.warn" not in line]
     assert lines and lines[-1].startswith("wnepo-train: ") and "Traceback" not in done.stderr
     assert not (tmp_path / "curve.csv").exists()
+
+
+
+def test_a_config_saved_before_a_key_existed_is_refused_by_name():
+    """A checkpoint's config from code that lacked a key (here ``algo.badmm.precision_clip``) is not resumed with
+    a silent default: the schema names the missing key."""
+    from hydra import compose, initialize_config_module
+    from omegaconf import open_dict
+
+    with initialize_config_module("wnepo.conf", version_base="1.3"):
+        cfg = compose("config", overrides=["algo=gps"])
+    with open_dict(cfg):
+        del cfg.algo.badmm["precision_clip"]
+    with pytest.raises(ConfigError, match="algo.badmm.precision_clip is missing"):
+        validate_config(cfg)

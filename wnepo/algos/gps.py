@@ -85,7 +85,7 @@ def validate_badmm_config(cfg: DictConfig) -> None:
             f"algo.badmm.nu_schedule={b.get('nu_schedule')!r} is unknown; valid: {', '.join(NU_SCHEDULES)}")
     for key in ("dual_rate", "ent_reg", "policy_weight_decay"):
         require(is_number(b.get(key)) and b.get(key) >= 0, f"algo.badmm.{key}={b.get(key)!r} must be a number >= 0")
-    require(b.get("imitation_weights", "precision") in IMITATION_WEIGHTS,
+    require(b.get("imitation_weights") in IMITATION_WEIGHTS,
             f"algo.badmm.imitation_weights={b.get('imitation_weights')!r} is unknown; valid: "
             f"{', '.join(IMITATION_WEIGHTS)}")
     for key in ("init_nu", "policy_lr", "nu_increase", "nu_decrease", "min_nu", "max_nu", "regularization",

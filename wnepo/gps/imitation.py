@@ -37,9 +37,11 @@ def loss_precisions(precisions: torch.Tensor, weighting: str = "precision", clip
 
     * ``"precision"``: C_i⁻¹ itself, Eq. 25 as printed.
     * ``"clipped"``: each C_i⁻¹ with its eigenvalues capped at ``clip`` × the median eigenvalue over the whole
-      set (eigenvectors kept). Measured on the MPC expert's episodes (``benchmarks/RESULTS.md``, "Why the
-      imitation does not fit"): tr C_t⁻¹ has a median of 32 and a 99th percentile of 5·10⁵, so under Eq. 25 1 %
-      of the steps carry most of the loss and the other 99 % are barely fitted.
+      set, every step's and dimension's together (eigenvectors kept; a set whose median is not positive is
+      refused). Where most eigenvalues are tiny the cap is tiny too, so read ``clip`` against that median.
+      Measured on the MPC expert's episodes (``benchmarks/RESULTS.md``, "Why the imitation does not fit"):
+      tr C_t⁻¹ has a median of 33 and a 99th percentile of 5.5·10⁵, so under Eq. 25 1 % of the steps hold
+      78 % of the total precision and the other 99 % are barely fitted.
     * ``"uniform"``: the identity, plain least squares on the targets.
 
     Eq. 24's covariance is computed from the controllers' precisions either way (:func:`~wnepo.gps.trainer.
@@ -72,7 +74,10 @@ def loss_precisions(precisions: torch.Tensor, weighting: str = "precision", clip
     if not clip > 0:
         raise ValueError(f"clip must be > 0, got {clip}")
     evals, evecs = torch.linalg.eigh(0.5 * (P + P.transpose(-1, -2)).to(torch.float64))
-    evals = evals.clamp(max=float(clip) * float(evals.median()))
+    median = float(evals.median())
+    if not median > 0:
+        raise ValueError(f"precisions {tuple(P.shape)}: the median eigenvalue is {median:g}; 'clipped' needs it > 0")
+    evals = evals.clamp(min=0.0, max=float(clip) * median)
     return (evecs @ torch.diag_embed(evals) @ evecs.transpose(-1, -2)).to(P.dtype)
 
 

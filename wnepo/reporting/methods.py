@@ -37,7 +37,8 @@ def method_id(algo: str | None, expert: str | None, buffer: str | None = None,
         ('td3+fifo1e6', 'td3+fifo')
     """
     if algo in BUFFER_METHODS and buffer:
-        size = "" if buffer_transitions in (None, COMPARISON_BUFFER_TRANSITIONS) else _size_tag(int(buffer_transitions))
+        count = _transition_count(buffer_transitions)
+        size = "" if count in (None, COMPARISON_BUFFER_TRANSITIONS) else _size_tag(count)
         return f"{algo}+{buffer}{size}"
     if algo is None or expert in (None, "lqr"):
         return algo
@@ -53,6 +54,18 @@ def method_order(algos: Iterable[str]) -> list[str]:
         ordered += [a] if a in algos else []
         ordered += sorted(m for m in algos if m.startswith(f"{a}+"))
     return ordered + sorted(algos - set(ordered))
+
+
+def _transition_count(value) -> int | None:
+    """A buffer size as read from ``results.json`` or a saved config (an int, a whole float, or a string such as
+    YAML's ``"1e6"``) as an int; None for anything else (missing, boolean, fractional, unparsable)."""
+    if value is None or isinstance(value, bool):
+        return None
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return None
+    return int(number) if number.is_integer() and number > 0 else None
 
 
 def _size_tag(transitions: int) -> str:
