@@ -1,8 +1,9 @@
 """How well can the policy network fit the MPC expert's recorded laws? A diagnostic of Eq. 25 on cached episodes.
 
 Reads the expert episodes of an MPC episode cache (``expert.cache_dir`` of a run with ``expert=mpc``), holds a
-few whole episodes out, and fits a fresh policy mean (the guided methods' network: ``algo.actor``'s 300-400 tanh
-with the observation normaliser, Adam, mini-batch 500) to the rest, as the policy step of
+few whole episodes out, and fits a fresh policy mean (the guided methods' network and regression as ``algo=gps``
+configures them: ``algo.actor``, ``algo.obs_norm``, ``algo.badmm``'s Adam and mini-batch; ``--override`` changes
+them) to the rest, as the policy step of
 :class:`~wnepo.gps.expert_imitation.ExpertImitationTrainer` does: targets μ^p_t = clamp(K_t x_t + k_t), weights
 from C_t⁻¹ by ``algo.badmm.imitation_weights`` (:func:`~wnepo.gps.imitation.loss_precisions`). For each
 weighting, number of training episodes and number of epochs it prints the training and held-out RMSE
@@ -60,16 +61,29 @@ def step_chatter(targets: list[torch.Tensor]) -> float:
     return rmse(around, mid)
 
 
-def fit(train, held, weighting: str, epochs: int, *, clip: float, seed: int, hidden=(300, 400), lr=1e-3,
-        batch_size=500) -> dict:
+def network_settings(overrides: list[str]) -> dict:
+    """The policy network and the regression as ``algo=gps`` (with ``overrides``) configures them: the actor's
+    hidden sizes, activation and observation clip (``algo.actor``, ``algo.obs_norm``) and Eq. 25's Adam
+    learning rate, weight decay, mini-batch and ``precision_clip`` (``algo.badmm``)."""
+    from wnepo.schema import compose_packaged
+
+    algo = compose_packaged(["algo=gps", *overrides]).algo
+    return {"hidden_sizes": tuple(int(h) for h in algo.actor.hidden_sizes), "activation": str(algo.actor.activation),
+            "obs_clip": float(algo.obs_norm.clip), "lr": float(algo.badmm.policy_lr),
+            "weight_decay": float(algo.badmm.policy_weight_decay), "batch_size": int(algo.badmm.policy_batch_size),
+            "precision_clip": float(algo.badmm.precision_clip)}
+
+
+def fit(train, held, weighting: str, epochs: int, *, clip: float, seed: int, network: dict) -> dict:
     obs, target, precision = (torch.cat([ep[i] for ep in train]) for i in range(3))
     torch.manual_seed(seed)
-    normalizer = ObservationNormalizer(obs.shape[1])
+    normalizer = ObservationNormalizer(obs.shape[1], clip=network["obs_clip"])
     normalizer.update(obs)
-    actor = GaussianActor(obs.shape[1], target.shape[1], hidden_sizes=hidden, normalizer=normalizer)
-    optimizer = torch.optim.Adam(actor.parameters(), lr=lr)
+    actor = GaussianActor(obs.shape[1], target.shape[1], hidden_sizes=network["hidden_sizes"],
+                          activation=network["activation"], normalizer=normalizer)
+    optimizer = torch.optim.Adam(actor.parameters(), lr=network["lr"], weight_decay=network["weight_decay"])
     train_policy_mean(actor, obs, target, loss_precisions(precision, weighting, clip), optimizer, epochs=epochs,
-                      batch_size=batch_size, generator=torch.Generator().manual_seed(seed))
+                      batch_size=network["batch_size"], generator=torch.Generator().manual_seed(seed))
     with torch.no_grad():
         train_rmse = rmse(actor.mean(obs).clamp(-1, 1), target)
         held_obs, held_target = torch.cat([ep[0] for ep in held]), torch.cat([ep[1] for ep in held])
@@ -86,7 +100,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--epochs", default="30,100", help="comma-separated epoch counts (default 30,100)")
     parser.add_argument("--weights", default=",".join(IMITATION_WEIGHTS),
                         help=f"comma-separated weightings of {IMITATION_WEIGHTS}")
-    parser.add_argument("--clip", type=float, default=100.0, help="'clipped''s cap (algo.badmm.precision_clip)")
+    parser.add_argument("--clip", type=float, default=None,
+                        help="'clipped''s cap (default: algo.badmm.precision_clip of the config)")
+    parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
+                        help="a Hydra override of the algo=gps config the network and regression are read from, "
+                             "e.g. algo.badmm.policy_lr=3e-4 (repeatable)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, help="also write the table and the precision spread as JSON")
     args = parser.parse_args(argv)
@@ -102,6 +120,9 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [w for w in weights if w not in IMITATION_WEIGHTS]
     if unknown:
         parser.error(f"--weights: unknown {unknown}; valid: {', '.join(IMITATION_WEIGHTS)}")
+    network = network_settings(args.override)
+    clip = args.clip if args.clip is not None else network.pop("precision_clip")
+    network.pop("precision_clip", None)
     order = torch.randperm(len(episodes), generator=torch.Generator().manual_seed(args.seed)).tolist()
     held = [episodes[i] for i in order[:args.holdout]]
     pool = [episodes[i] for i in order[args.holdout:]]
@@ -128,14 +149,15 @@ def main(argv: list[str] | None = None) -> int:
     for weighting in weights:
         for size in sizes:
             for epochs in (int(e) for e in args.epochs.split(",")):
-                row = fit(pool[:size], held, weighting, epochs, clip=args.clip, seed=args.seed)
+                row = fit(pool[:size], held, weighting, epochs, clip=clip, seed=args.seed, network=network)
                 rows.append(row)
                 print(f"{weighting:10s} {size:8d} {epochs:6d} {row['train_rmse']:10.3f} {row['holdout_rmse']:13.3f}",
                       flush=True)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"episodes": len(episodes), "holdout_episodes": args.holdout,
-                                        "seed": args.seed, "clip": args.clip, "null_holdout_rmse": round(null, 4),
+                                        "seed": args.seed, "clip": clip, "network": network,
+                                        "null_holdout_rmse": round(null, 4),
                                         "step_chatter": round(chatter, 4),
                                         "precision_trace": spread, "fits": rows}, indent=2) + "\n")
     return 0

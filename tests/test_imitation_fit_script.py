@@ -39,8 +39,10 @@ def test_the_table_has_one_row_per_weighting_size_and_epoch_count(tmp_path, caps
     _write_cache(tmp_path, 6)
     out = tmp_path / "fit.json"
     assert _script().main([str(tmp_path), "--holdout", "2", "--train-episodes", "2,4", "--epochs", "1,40",
-                           "--weights", "precision,uniform", "--out", str(out)]) == 0
+                           "--weights", "precision,uniform", "--override", "algo.actor.hidden_sizes=[16,16]",
+                           "--out", str(out)]) == 0
     report = json.loads(out.read_text())
+    assert report["network"]["hidden_sizes"] == [16, 16] and report["clip"] == 100.0  # read from the config
     assert report["episodes"] == 6 and report["holdout_episodes"] == 2
     rows = report["fits"]
     assert [(r["weighting"], r["train_episodes"], r["epochs"]) for r in rows] == [
