@@ -22,6 +22,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -29,21 +30,23 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from wnepo.experts.mpc_source import ENTRY_KEYS, expert_targets
-from wnepo.gps.imitation import IMITATION_WEIGHTS, loss_precisions, rmse, train_policy_mean
-from wnepo.policies.networks import GaussianActor
-from wnepo.policies.normalization import ObservationNormalizer
+from wnepo.algos.ppo import actor_from_config
+from wnepo.experts.mpc_source import EpisodeCache, expert_targets
+from wnepo.gps.imitation import IMITATION_WEIGHTS, rmse
+from wnepo.gps.trainer import fit_policy, policy_step_state, settings_from_config
 
 
 def load_episodes(folder: Path) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
     """``(observation (L, dO), μ^p (L, dU), C⁻¹ (L, dU, dU))`` of every cache entry that holds recorded laws,
-    in file-name order."""
+    in file-name order (:meth:`~wnepo.experts.mpc_source.EpisodeCache.get` reads them; it skips, with a
+    warning, what it cannot)."""
+    cache = EpisodeCache(folder)
     out = []
     for path in sorted(folder.glob("*.pt")):
-        entry = torch.load(path, weights_only=True)
-        if any(k not in entry for k in ENTRY_KEYS):
+        entry = cache.get(path.stem)
+        if entry is None:
             continue
-        episode = TensorDict(entry["episode"], batch_size=[int(entry["steps"])])
+        episode = TensorDict.from_dict(entry["episode"], batch_size=[int(entry["steps"])])
         if "expert_K" not in episode.keys():
             continue
         mean, precision, _ = expert_targets(episode)
@@ -61,29 +64,25 @@ def step_chatter(targets: list[torch.Tensor]) -> float:
     return rmse(around, mid)
 
 
-def network_settings(overrides: list[str]) -> dict:
-    """The policy network and the regression as ``algo=gps`` (with ``overrides``) configures them: the actor's
-    hidden sizes, activation and observation clip (``algo.actor``, ``algo.obs_norm``) and Eq. 25's Adam
-    learning rate, weight decay, mini-batch and ``precision_clip`` (``algo.badmm``)."""
+def gps_config(overrides: list[str]):
+    """``cfg.algo`` of ``algo=gps`` with ``overrides``: the network (``algo.actor``, ``algo.obs_norm``) and the
+    regression (``algo.badmm``) that the guided methods' policy step uses."""
     from wnepo.schema import compose_packaged
 
-    algo = compose_packaged(["algo=gps", *overrides]).algo
-    return {"hidden_sizes": tuple(int(h) for h in algo.actor.hidden_sizes), "activation": str(algo.actor.activation),
-            "obs_clip": float(algo.obs_norm.clip), "lr": float(algo.badmm.policy_lr),
-            "weight_decay": float(algo.badmm.policy_weight_decay), "batch_size": int(algo.badmm.policy_batch_size),
-            "precision_clip": float(algo.badmm.precision_clip)}
+    return compose_packaged(["algo=gps", *overrides]).algo
 
 
-def fit(train, held, weighting: str, epochs: int, *, clip: float, seed: int, network: dict) -> dict:
+def fit(train, held, weighting: str, epochs: int, *, clip: float, seed: int, algo) -> dict:
+    """One policy step as the guided methods take it (:func:`~wnepo.gps.trainer.fit_policy`, its optimiser from
+    :func:`~wnepo.gps.trainer.policy_step_state`) on a fresh network of ``algo``, ``epochs`` long."""
     obs, target, precision = (torch.cat([ep[i] for ep in train]) for i in range(3))
+    settings = dataclasses.replace(settings_from_config(algo), policy_epochs=epochs, imitation_weights=weighting,
+                                   precision_clip=clip)
     torch.manual_seed(seed)
-    normalizer = ObservationNormalizer(obs.shape[1], clip=network["obs_clip"])
+    actor, normalizer = actor_from_config(algo, obs.shape[1], target.shape[1])
     normalizer.update(obs)
-    actor = GaussianActor(obs.shape[1], target.shape[1], hidden_sizes=network["hidden_sizes"],
-                          activation=network["activation"], normalizer=normalizer)
-    optimizer = torch.optim.Adam(actor.parameters(), lr=network["lr"], weight_decay=network["weight_decay"])
-    train_policy_mean(actor, obs, target, loss_precisions(precision, weighting, clip), optimizer, epochs=epochs,
-                      batch_size=network["batch_size"], generator=torch.Generator().manual_seed(seed))
+    _, optimizer, generator, faults = policy_step_state(settings, actor, obs.shape[1], seed, 10)
+    fit_policy(actor, optimizer, obs, target, precision, settings, generator=generator, faults=faults)
     with torch.no_grad():
         train_rmse = rmse(actor.mean(obs).clamp(-1, 1), target)
         held_obs, held_target = torch.cat([ep[0] for ep in held]), torch.cat([ep[1] for ep in held])
@@ -120,9 +119,10 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [w for w in weights if w not in IMITATION_WEIGHTS]
     if unknown:
         parser.error(f"--weights: unknown {unknown}; valid: {', '.join(IMITATION_WEIGHTS)}")
-    network = network_settings(args.override)
-    clip = args.clip if args.clip is not None else network.pop("precision_clip")
-    network.pop("precision_clip", None)
+    algo = gps_config(args.override)
+    clip = args.clip if args.clip is not None else float(algo.badmm.precision_clip)
+    network = {"hidden_sizes": list(algo.actor.hidden_sizes), "activation": str(algo.actor.activation),
+               "policy_lr": float(algo.badmm.policy_lr), "policy_batch_size": int(algo.badmm.policy_batch_size)}
     order = torch.randperm(len(episodes), generator=torch.Generator().manual_seed(args.seed)).tolist()
     held = [episodes[i] for i in order[:args.holdout]]
     pool = [episodes[i] for i in order[args.holdout:]]
@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     for weighting in weights:
         for size in sizes:
             for epochs in (int(e) for e in args.epochs.split(",")):
-                row = fit(pool[:size], held, weighting, epochs, clip=clip, seed=args.seed, network=network)
+                row = fit(pool[:size], held, weighting, epochs, clip=clip, seed=args.seed, algo=algo)
                 rows.append(row)
                 print(f"{weighting:10s} {size:8d} {epochs:6d} {row['train_rmse']:10.3f} {row['holdout_rmse']:13.3f}",
                       flush=True)

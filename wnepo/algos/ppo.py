@@ -103,16 +103,22 @@ def build_actor(cfg: DictConfig, run: RunContext) -> tuple[GaussianActor, Observ
     Every network method builds its policy here, so PPO, the imitation of GPS and the hand-over of ``gps_ppo``
     and ``wnepo`` use one network class and one config block.
     """
-    algo = cfg.algo
     env = run.make_env()
     try:
         obs_dim = int(env.observation_spec["observation"].shape[-1])
         action_spec = env.action_spec
     finally:
         env.close()
+    return actor_from_config(cfg.algo, obs_dim, int(action_spec.shape[-1]), action_spec=action_spec)
+
+
+def actor_from_config(algo: DictConfig, obs_dim: int, action_dim: int,
+                      action_spec=None) -> tuple[GaussianActor, ObservationNormalizer]:
+    """:func:`build_actor`'s network for given sizes, without an env (e.g. ``scripts/imitation_fit.py``):
+    ``algo.actor`` and ``algo.obs_norm.clip``."""
     normalizer = ObservationNormalizer(obs_dim, clip=float(algo.obs_norm.clip))
     actor = GaussianActor(
-        obs_dim, int(action_spec.shape[-1]), action_spec=action_spec, normalizer=normalizer,
+        obs_dim, action_dim, action_spec=action_spec, normalizer=normalizer,
         hidden_sizes=list(algo.actor.hidden_sizes), activation=algo.actor.activation,
         init_std=float(algo.actor.init_std), min_std=float(algo.actor.min_std), max_std=float(algo.actor.max_std))
     return actor, normalizer
