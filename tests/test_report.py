@@ -149,12 +149,14 @@ def _walk(right, left):
 
 def make_run(sweep, name, *, algo, seed, distance=None, fall_rate=0.0, effort=10.0, returns=None, walk=None,
              env="biped", results_text=None, iterations=None, imitation=None, video=None, expert=None, buffer=None,
-             walks_from=None, buffer_transitions=None):
+             walks_from=None, buffer_transitions=None, config_imitation_weights=None, imitation_weights=None):
     run = sweep / name
     (run / ".hydra").mkdir(parents=True)
     expert_block = f"expert:\n  name: {expert}\n" if expert else ""
-    (run / ".hydra" / "config.yaml").write_text(f"algo:\n  name: {algo}\nenv:\n  name: {env}\nseed: {seed}\n"
-                                                f"{expert_block}")
+    badmm_block = (f"  badmm:\n    imitation_weights: {config_imitation_weights}\n"
+                   if config_imitation_weights else "")
+    (run / ".hydra" / "config.yaml").write_text(f"algo:\n  name: {algo}\n{badmm_block}env:\n  name: {env}\n"
+                                                f"seed: {seed}\n{expert_block}")
     if results_text is not None:
         (run / "results.json").write_text(results_text)
     elif distance is not None:
@@ -163,7 +165,8 @@ def make_run(sweep, name, *, algo, seed, distance=None, fall_rate=0.0, effort=10
             "eval_distance_m_mean": distance, "eval_distance_m_std": 0.1, "eval_return_mean": 100.0,
             "eval_fall_rate": fall_rate, "eval_effort_mean": effort, **({"expert": expert} if expert else {}),
             **({"buffer": buffer} if buffer else {}),
-            **({"buffer_capacity_transitions": buffer_transitions} if buffer_transitions else {})}))
+            **({"buffer_capacity_transitions": buffer_transitions} if buffer_transitions else {}),
+            **({"imitation_weights": imitation_weights} if imitation_weights else {})}))
     if returns is not None:  # walks_from: episodes of 4 m from this one on, else 0 m (all of 400 steps)
         _write_csv(run / "curve.csv", [{"episode": e, "env_steps": 400 * e, "source": "policy", "return": r,
                                         "distance_m": 4.0 if walks_from and e >= walks_from else 0.0,
@@ -379,6 +382,24 @@ def test_an_off_policy_run_with_another_buffer_size_is_a_method_of_its_own(tmp_p
     assert rows["td3+fifo1e6"]["label"] == "TD3 (FIFO buffer of 1e6 transitions; beyond the paper)"
 
 
+def test_guided_runs_that_imitate_by_other_weights_are_methods_of_their_own(tmp_path):
+    """Eq. 25's precision weights and least squares are not averaged into one row; a run made before
+    results.json named the weighting is identified by its saved config."""
+    sweep = tmp_path / "sweep"
+    make_run(sweep, "gps_mpc_biped_s0", algo="gps", seed=0, distance=1.0, returns=[1.0, 2.0], expert="mpc",
+             imitation_weights="precision")
+    make_run(sweep, "gps_mpc_biped_s0_uniform", algo="gps", seed=0, distance=3.0, returns=[1.0, 2.0],
+             expert="mpc", imitation_weights="uniform")
+    make_run(sweep, "gps_mpc_biped_s1_uniform_old", algo="gps", seed=1, distance=5.0, returns=[1.0, 2.0],
+             expert="mpc", config_imitation_weights="uniform")
+    assert main([str(sweep)]) == 0
+    rows = {r["method"]: r for r in read_table(sweep / "report" / "table3.csv") if r["source"] == "measured"}
+    assert set(rows) == {"gps+mpc", "gps+mpc+uniform"}
+    assert float(rows["gps+mpc"]["distance_m_mean"]) == 1.0
+    assert float(rows["gps+mpc+uniform"]["distance_m_mean"]) == 4.0  # seeds 0 and 1
+    assert rows["gps+mpc+uniform"]["label"] == "GPS (MPC expert, least-squares imitation)"
+
+
 @pytest.mark.parametrize(("args", "expected"), [
     (("td3", None, "fifo", None), "td3+fifo"), (("td3", None, "fifo", 100_000), "td3+fifo"),
     (("sac", None, "weighted", 1_000_000), "sac+weighted1e6"), (("td3", None, "fifo", 250_000), "td3+fifo250000"),
@@ -388,6 +409,10 @@ def test_an_off_policy_run_with_another_buffer_size_is_a_method_of_its_own(tmp_p
     (("td3", None, "fifo", "1e6"), "td3+fifo1e6"), (("td3", None, "fifo", "100000"), "td3+fifo"),
     (("td3", None, "fifo", 1e6), "td3+fifo1e6"), (("td3", None, "fifo", True), "td3+fifo"),
     (("td3", None, "fifo", "lots"), "td3+fifo"), (("td3", None, "fifo", 1.5), "td3+fifo"),
+    # the imitation's weighting names a variant unless it is Eq. 25's
+    (("gps", "mpc", None, None, "uniform"), "gps+mpc+uniform"),
+    (("wnepo", "lqr", None, None, "clipped"), "wnepo+clipped"),
+    (("we_gps", "mpc", None, None, "precision"), "we_gps+mpc"), (("ppo", None, None, None, None), "ppo"),
 ])
 def test_method_ids(args, expected):
     assert method_id(*args) == expected

@@ -219,6 +219,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     walk_episode = time_to_walk_episode(recorder.history)
     results = {"algo": cfg.algo.name, "env": cfg.env.name, "seed": int(cfg.seed),
                "gamma": OmegaConf.select(cfg, "algo.gamma"), "buffer": OmegaConf.select(cfg, "buffer.kind"),
+               "imitation_weights": OmegaConf.select(cfg, "algo.badmm.imitation_weights"),
                "episodes": recorder.episodes, "env_steps": recorder.env_steps,
                "time_to_walk_episode": walk_episode,
                **summarize(trials, falls=has_fall_rule(cfg.env.name)), **run_summary(algo)}
@@ -230,7 +231,8 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
                             title=f"{cfg.algo.name} on {cfg.env.name}, seed {cfg.seed}")
     write_run_figures(run_dir, method_id(cfg.algo.name, OmegaConf.select(cfg, "expert.name"),
                                          OmegaConf.select(cfg, "buffer.kind"),
-                                         OmegaConf.select(cfg, "algo.buffer_transitions")),
+                                         OmegaConf.select(cfg, "algo.buffer_transitions"),
+                                         results["imitation_weights"]),
                       f"{algo.run_label}, seed {cfg.seed}")  # fig4.png, fig5.png where the method logs iterations
     start = time.perf_counter()
     write_walk(algo, cfg, run_dir, env_options)

@@ -180,6 +180,8 @@ def test_every_method_completes_under_the_smoke_experiment(tmp_path, algo):
     run_training(cfg, tmp_path)
     results = json.loads((tmp_path / "results.json").read_text())
     assert results["algo"] == algo and results["episodes"] == 60
+    # the report tells imitation weightings apart by this key (wnepo.reporting.method_id)
+    assert results["imitation_weights"] == ("precision" if algo in ("gps", "we_gps", "gps_ppo", "wnepo") else None)
     assert (tmp_path / "curve.png").is_file() and (tmp_path / "eval_trials.csv").is_file()
     if algo in ("ilqg", "gps", "we_gps", "gps_ppo", "wnepo"):
         rows = read_csv(tmp_path / "iterations.csv")

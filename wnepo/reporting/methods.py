@@ -12,7 +12,8 @@ LABELS = {"ilqg": "iLQG", "gps": "GPS", "we_gps": "WE-GPS", "ppo": "PPO", "we_pp
 #: How a method's label names a non-default expert (``results.json``'s ``expert``), or the buffer of a method
 #: whose buffer is the experiment's variable.
 EXPERT_LABELS = {"mpc": "MPC expert", "weighted": "weighted buffer; beyond the paper",
-                 "fifo": "FIFO buffer; beyond the paper"}
+                 "fifo": "FIFO buffer; beyond the paper",
+                 "uniform": "least-squares imitation", "clipped": "clipped-precision imitation"}
 #: Methods beyond the paper whose report rows are one per buffer (``td3+weighted``, ``td3+fifo``...).
 BUFFER_METHODS = ("td3", "sac")
 #: The buffer size of the off-policy comparison (``algo.buffer_transitions`` in ``conf/algo/td3.yaml``); a run
@@ -26,23 +27,29 @@ PAPER_TABLE3 = {"ilqg": (4.56, 77.9, 1100), "gps": (4.49, 78.0, 1400), "we_gps":
 
 
 def method_id(algo: str | None, expert: str | None, buffer: str | None = None,
-              buffer_transitions: int | None = None) -> str | None:
+              buffer_transitions: int | None = None, imitation_weights: str | None = None) -> str | None:
     """The method a run belongs to in the report: its ``algo``, or ``ALGO+EXPERT`` when it ran with another
     expert than the default (``"gps+mpc"`` for ``algo=gps expert=mpc``), so that one report can hold both; for
     the off-policy methods (:data:`BUFFER_METHODS`) ``ALGO+BUFFER`` (``"td3+weighted"``, ``"td3+fifo"``), with
-    the buffer's size appended where it is not :data:`COMPARISON_BUFFER_TRANSITIONS` (``"td3+fifo1e6"``).
+    the buffer's size appended where it is not :data:`COMPARISON_BUFFER_TRANSITIONS` (``"td3+fifo1e6"``). A
+    guided run whose imitation is weighted otherwise than Eq. 25 (``algo.badmm.imitation_weights``, any value
+    but ``precision``) appends it: ``"gps+mpc+uniform"``, ``"wnepo+clipped"``.
 
     Example:
         >>> method_id("td3", None, "fifo", 1_000_000), method_id("td3", None, "fifo", 100_000)
         ('td3+fifo1e6', 'td3+fifo')
+        >>> method_id("gps", "mpc", imitation_weights="uniform"), method_id("gps", "lqr", imitation_weights="precision")
+        ('gps+mpc+uniform', 'gps')
     """
     if algo in BUFFER_METHODS and buffer:
         count = _transition_count(buffer_transitions)
         size = "" if count in (None, COMPARISON_BUFFER_TRANSITIONS) else _size_tag(count)
         return f"{algo}+{buffer}{size}"
-    if algo is None or expert in (None, "lqr"):
+    if algo is None:
         return algo
-    return f"{algo}+{expert}"
+    parts = [algo] + ([] if expert in (None, "lqr") else [expert])
+    parts += [] if imitation_weights in (None, "precision") else [str(imitation_weights)]
+    return "+".join(parts)
 
 
 def method_order(algos: Iterable[str]) -> list[str]:
@@ -75,11 +82,13 @@ def _size_tag(transitions: int) -> str:
 
 
 def label(algo: str) -> str:
-    """The method's name in tables and legends: ``"GPS (MPC expert)"``, ``"TD3 (FIFO buffer; beyond the
-    paper)"``, ``"TD3 (FIFO buffer of 1e6 transitions; beyond the paper)"``."""
+    """The method's name in tables and legends: ``"GPS (MPC expert)"``, ``"GPS (MPC expert, least-squares
+    imitation)"``, ``"TD3 (FIFO buffer; beyond the paper)"``, ``"TD3 (FIFO buffer of 1e6 transitions; beyond the
+    paper)"``."""
     base, _, expert = algo.partition("+")
     name = LABELS.get(base, base)
     for kind, kind_label in (("weighted", "weighted"), ("fifo", "FIFO")):
         if base in BUFFER_METHODS and expert.startswith(kind) and expert != kind:
             return f"{name} ({kind_label} buffer of {expert[len(kind):]} transitions; beyond the paper)"
-    return f"{name} ({EXPERT_LABELS.get(expert, expert)})" if expert else name
+    qualifiers = [EXPERT_LABELS.get(part, part) for part in expert.split("+")] if expert else []
+    return f"{name} ({', '.join(qualifiers)})" if qualifiers else name

@@ -45,6 +45,7 @@ class Run:
     algo: str | None = None
     env: str | None = None
     seed: int | None = None
+    imitation_weights: str | None = None  # the guided methods' algo.badmm.imitation_weights, from the config
     status: str = "ok"
     problem: str = ""
     notes: list[str] = field(default_factory=list)
@@ -97,9 +98,11 @@ def _read_run_config(run: Run) -> None:
 
     try:
         config = yaml.safe_load(config_path.read_text()) or {}
-        run.algo = method_id((config.get("algo") or {}).get("name"), (config.get("expert") or {}).get("name"),
-                             (config.get("buffer") or {}).get("kind"),
-                             (config.get("algo") or {}).get("buffer_transitions"))
+        algo = config.get("algo") or {}
+        run.imitation_weights = (algo.get("badmm") or {}).get("imitation_weights")
+        run.algo = method_id(algo.get("name"), (config.get("expert") or {}).get("name"),
+                             (config.get("buffer") or {}).get("kind"), algo.get("buffer_transitions"),
+                             run.imitation_weights)
         run.env = (config.get("env") or {}).get("name")
         run.seed = config.get("seed")
     except (yaml.YAMLError, AttributeError) as err:
@@ -140,7 +143,8 @@ def load_run(path: Path, root: Path, *, threshold: float = CONTACT_THRESHOLD_N, 
                                            f"eval_fall_rate a number or null")
     run.results = results
     run.algo = method_id(str(results["algo"]), results.get("expert"), results.get("buffer"),
-                         results.get("buffer_capacity_transitions"))
+                         results.get("buffer_capacity_transitions"),
+                         results.get("imitation_weights", run.imitation_weights))
     run.env = str(results["env"])
     run.seed = results.get("seed", run.seed)
 
