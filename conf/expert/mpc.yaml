@@ -55,7 +55,8 @@ walking:                 # MJPC-style residuals added to the cost (wnepo/control
                          # The weights: a screen of 2 episodes per setting (RESULTS.md, "The MPC expert with walking residuals")
   height: 1000.0         # * (c_z - f_z - h*)^2: the CoM's height above the feet's midpoint
   height_target: null    # h*, m; null: the nominal crouch's
-  balance: 300.0         # * |c_xy + t_c * cdot_xy - f_xy|^2: the capture point over the feet's midpoint
+  balance: 500.0         # * |c_xy + t_c * cdot_xy - f_xy|^2: the capture point over the feet's midpoint; 300 before
+                         # the experts issue's 40-episode check (500: 0 falls in 40, 300: 9; RESULTS.md)
   capture_time: null     # t_c, s; null: sqrt(h*/g)
   pelvis_feet: 1000.0    # * |p_xy - f_xy|^2: the torso over the feet
   speed: 25.0            # * (cdot_x - speed_target)^2

@@ -76,7 +76,7 @@ class WalkingResiduals:
 
     height: float = 1000.0
     height_target: float | None = None
-    balance: float = 300.0
+    balance: float = 500.0
     capture_time: float | None = None
     pelvis_feet: float = 1000.0
     speed: float = 25.0
