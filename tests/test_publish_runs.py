@@ -70,3 +70,38 @@ def test_the_command_refuses_the_whole_batch_when_one_run_is_unfinished(tmp_path
     assert not (into / "ppo_biped_s0").exists()
     assert module.main([str(done), "--into", str(into), "--repo-root", str(tmp_path)]) == 0
     assert "ppo_biped_s0: 6 files" in capsys.readouterr().out
+
+
+def test_only_whole_path_components_of_the_root_are_rewritten_byte_for_byte(tmp_path):
+    module = load_script("publish_runs")
+    root = tmp_path / "repo"
+    run = make_run(root)
+    (run / "progress.log").write_bytes(f"a\r\n{root}/x\rb {root}2/y {root}-old {root}.\n\xff".encode("latin-1"))
+    destination, _, _ = module.publish(run, tmp_path / "results", repo_root=root)
+    assert (destination / "progress.log").read_bytes() == f"a\r\nx\rb {root}2/y {root}-old {root}.\n\xff".encode(
+        "latin-1")  # ROOT. is ROOT followed by a period: a name could go on, so it is left
+    with pytest.raises(module.PublishError, match="root"):
+        module.publish(run, tmp_path / "other", repo_root="/", force=True)
+
+
+def test_links_are_left_out_and_a_run_is_never_published_over_itself(tmp_path):
+    module = load_script("publish_runs")
+    run = make_run(tmp_path)
+    (run / "latest.bin").symlink_to(run / "checkpoints" / "ckpt_000010.pt")
+    (run / "outside").symlink_to(tmp_path, target_is_directory=True)
+    destination, copied, left_out = module.publish(run, tmp_path / "results", repo_root=tmp_path)
+    assert not (destination / "latest.bin").exists() and not (destination / "outside").exists()
+    assert (copied, left_out) == (6, 6)
+    with pytest.raises(module.PublishError, match="overlaps"):  # --force would delete the source first
+        module.publish(destination, tmp_path / "results", repo_root=tmp_path, force=True)
+    assert (destination / "results.json").is_file()
+
+
+def test_two_runs_of_one_name_are_refused_before_anything_is_copied(tmp_path, capsys):
+    module = load_script("publish_runs")
+    first = make_run(tmp_path / "sweep_a")
+    second = make_run(tmp_path / "sweep_b")
+    into = tmp_path / "results"
+    assert module.main([str(first), str(second), "--into", str(into), "--force", "--repo-root", str(tmp_path)]) == 2
+    assert "have one name, ppo_biped_s0" in capsys.readouterr().err
+    assert not into.exists()

@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from wnepo.reporting import convergence_episode, count_touchdowns, main, method_id, moving_mean, walk_touchdowns
-from wnepo.reporting.figures import FIG8_SPAN_RATIO, _pyplot, span_panels
+from wnepo.reporting.figures import FIG8_SPAN_RATIO, _pyplot, _variant_line, _variant_marker, span_panels
 
 FIGURES = ("fig4.png", "fig5.png", "fig6.png", "fig7.png", "fig8.png")
 
@@ -534,3 +534,24 @@ def test_fig8_panels_hold_every_method_once_within_the_ratio(spans):
         assert min(spans[n] for n in panel) * FIG8_SPAN_RATIO >= max(spans[n] for n in panel)
     tops = [max(spans[n] for n in panel) for panel in panels]
     assert tops == sorted(tops, reverse=True)
+
+
+def test_variants_of_one_method_are_drawn_apart():
+    """A method's variants share its colour, so each needs a line and marker of its own."""
+    families = [["gps", "gps+mpc", "gps+mpc+uniform", "gps+uniform", "gps+clipped"],
+                ["td3", "td3+fifo", "td3+fifo1e6", "td3+weighted", "td3+weighted1e6"]]
+    for family in families:
+        styles = [(_variant_line(m), _variant_marker(m, "o")) for m in family]
+        assert len(set(styles)) == len(family), dict(zip(family, styles, strict=True))
+
+
+def test_a_seed_repeated_within_a_method_is_noted(tmp_path):
+    """Runs that differ in a setting the method's id does not name would be averaged as seeds: say so."""
+    sweep = tmp_path / "sweep"
+    make_run(sweep, "gps_mpc_biped_s0", algo="gps", seed=0, distance=1.0, returns=[1.0, 2.0], expert="mpc")
+    make_run(sweep, "gps_mpc_biped_s0_epochs100", algo="gps", seed=0, distance=2.0, returns=[1.0, 2.0], expert="mpc")
+    make_run(sweep, "gps_mpc_biped_s1", algo="gps", seed=1, distance=2.0, returns=[1.0, 2.0], expert="mpc")
+    assert main([str(sweep)]) == 0
+    text = (sweep / "report" / "table3.md").read_text()
+    assert text.count("seed 0 of gps+mpc appears in 2 runs") == 2
+    assert "seed 1 of gps+mpc appears" not in text

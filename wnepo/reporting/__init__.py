@@ -5,8 +5,10 @@ sweep, and the learning curve of one run.
 directory under ``MULTIRUN_DIR`` (a folder with ``results.json`` and ``.hydra/config.yaml``, as
 ``wnepo-train -m`` leaves them in ``multirun/DATE/TIME/ALGO_ENV_sSEED/``; several folders: all their runs in
 one report) is read, runs are grouped by method (``algo``; ``ALGO+EXPERT``, e.g. ``gps+mpc`` labelled
-"GPS (MPC expert)", for runs with another expert than the default, :func:`~wnepo.reporting.methods.method_id`)
-and each quantity is given as mean ± std over the seeds (sample std, n − 1; one seed shows no ±).
+"GPS (MPC expert)", for runs with another expert than the default, ``gps+mpc+uniform`` for an imitation
+weighted otherwise than Eq. 25, :func:`~wnepo.reporting.methods.method_id`) and each quantity is given as
+mean ± std over the seeds (sample std, n − 1; one seed shows no ±); a seed that appears twice in one method
+gets a note.
 The report folder (default ``MULTIRUN_DIR/report/``) holds:
 
 * ``table3.md``, ``table3.csv``: distance (m), average steps for task completion (foot touchdowns), convergence

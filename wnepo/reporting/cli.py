@@ -45,6 +45,22 @@ class ReportError(Exception):
     """A condition that stops the report (exit code 2), e.g. a directory without runs."""
 
 
+def note_repeated_seeds(by_algo: dict[str, list[Run]]) -> None:
+    """Notes on every run whose method has its seed more than once: the report averages them as independent
+    seeds, which they are not where they differ in a setting the method's id does not name (the expert's
+    weights, the epochs); report such runs from folders of their own."""
+    for algo, runs in by_algo.items():
+        by_seed: dict = {}
+        for run in runs:
+            by_seed.setdefault(run.seed, []).append(run)
+        for seed, same in by_seed.items():
+            if len(same) > 1:
+                names = ", ".join(r.name for r in same)
+                for run in same:
+                    run.notes.append(f"{run.name}: seed {seed} of {algo} appears in {len(same)} runs ({names}), "
+                                     f"averaged as if they were different seeds")
+
+
 def write_report(runs: list[Run], problems: list[Run], out: Path, *, env: str, root_name: str,
                  imitation_iteration: int | None = None) -> dict:
     """Write every file of one environment's report into ``out``; returns ``summary.json``'s content."""
@@ -52,6 +68,7 @@ def write_report(runs: list[Run], problems: list[Run], out: Path, *, env: str, r
     by_algo: dict[str, list[Run]] = {}
     for run in runs:
         by_algo.setdefault(run.algo, []).append(run)
+    note_repeated_seeds(by_algo)
     methods = [summarize_method(algo, sorted(by_algo[algo], key=lambda r: (str(r.seed), r.name)))
                for algo in method_order(by_algo)]
     best = best_run(runs)

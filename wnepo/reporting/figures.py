@@ -39,21 +39,36 @@ def save_figure(fig, path: Path) -> Path:
 
 
 def _colors(methods: list[str]) -> dict[str, tuple]:
-    """A colour per method; a method's other-expert variants (``gps+mpc``) share its colour (and are drawn
-    with :func:`_variant_marker`)."""
+    """A colour per method; a method's variants (``gps+mpc``, ``gps+mpc+uniform``) share its colour and are
+    drawn with :func:`_variant_line` and :func:`_variant_marker`)."""
     cmap = _pyplot().get_cmap("tab10")
     bases = list(dict.fromkeys(m.partition("+")[0] for m in methods))
     return {m: cmap(bases.index(m.partition("+")[0]) % 10) for m in methods}
 
 
+#: The marker of a variant by its last qualifier (``gps+mpc`` squares, ``gps+mpc+uniform`` triangles).
+_VARIANT_MARKERS = {"mpc": "s", "uniform": "^", "clipped": "D", "weighted": "s", "fifo": "v"}
+_SIZED_BUFFER_MARKERS = {"weighted": "X", "fifo": "P"}
+#: The line of a variant by its number of qualifiers: ``gps`` solid, ``gps+mpc`` dotted, ``gps+mpc+uniform``
+#: dash-dotted.
+_VARIANT_LINES = ("-", ":", "-.")
+
+
 def _variant_line(method: str) -> str:
-    """The line that sets a method's other-expert variant apart from it (dotted)."""
-    return ":" if "+" in method else "-"
+    """The line that sets a method's variants apart from it and from each other (by how many qualifiers)."""
+    return _VARIANT_LINES[min(method.count("+"), len(_VARIANT_LINES) - 1)]
 
 
 def _variant_marker(method: str, default: str | None = None) -> str | None:
-    """The marker that sets a method's other-expert variant apart from it in a figure (squares)."""
-    return "s" if "+" in method else default
+    """The marker that sets a method's variant apart from it in a figure (by its last qualifier; the
+    off-policy buffer sizes, ``td3+fifo1e6``, by the buffer kind)."""
+    if "+" not in method:
+        return default
+    last = method.rsplit("+", 1)[1]
+    kind = next((k for k in _VARIANT_MARKERS if last.startswith(k)), None)
+    if kind is not None and last != kind:  # a sized buffer: td3+fifo1e6 beside td3+fifo
+        return _SIZED_BUFFER_MARKERS.get(kind, "P")
+    return _VARIANT_MARKERS.get(kind, "s")
 
 
 def _placeholder(path: Path, title: str, message: str) -> str:

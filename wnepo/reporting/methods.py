@@ -9,8 +9,8 @@ from collections.abc import Iterable
 PAPER_ORDER = ("ilqg", "gps", "we_gps", "ppo", "we_ppo", "wnepo", "gps_ppo")
 LABELS = {"ilqg": "iLQG", "gps": "GPS", "we_gps": "WE-GPS", "ppo": "PPO", "we_ppo": "WE-PPO", "wnepo": "WNEPO",
           "gps_ppo": "GPS-PPO", "td3": "TD3", "sac": "SAC"}
-#: How a method's label names a non-default expert (``results.json``'s ``expert``), or the buffer of a method
-#: whose buffer is the experiment's variable.
+#: How a method's label names a non-default expert (``results.json``'s ``expert``), the buffer of a method
+#: whose buffer is the experiment's variable, or an imitation weighting other than Eq. 25's.
 EXPERT_LABELS = {"mpc": "MPC expert", "weighted": "weighted buffer; beyond the paper",
                  "fifo": "FIFO buffer; beyond the paper",
                  "uniform": "least-squares imitation", "clipped": "clipped-precision imitation"}
