@@ -1,0 +1,6 @@
+- +experiment=paper
+- env=biped_mathworks
+- algo=wnepo
+- seed=1
+- algo.max_imitation_fraction=0.3
+- algo.time_limit_s=3000
