@@ -149,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     args.into.mkdir(parents=True, exist_ok=True)
     for run in args.runs:
         destination, copied, left_out = publish(run, args.into, args.repo_root, args.force)
-        print(f"{destination}: {copied} files, {folder_size(destination) / 2**20:.1f} MiB; "
+        shown = destination.relative_to(Path.cwd()) if destination.is_relative_to(Path.cwd()) else destination
+        print(f"{shown}: {copied} files, {folder_size(destination) / 2**20:.1f} MiB; "
               f"{left_out} left out (checkpoints, *.pt, .hydra/hydra.yaml, links)")
     return 0
 
