@@ -1,0 +1,8 @@
+- +experiment=paper
+- env=biped_mathworks
+- expert=mpc
+- expert.episodes_per_condition=5
+- expert.cache_dir=outputs/mpc_cache
+- algo.badmm.imitation_weights=uniform
+- algo=we_gps
+- seed=0
