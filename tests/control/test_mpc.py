@@ -312,6 +312,32 @@ def test_cached_expert_episodes_continue_the_run_exactly_as_computed_ones(tmp_pa
     assert json.loads(json.dumps(cached[0]))["expert"] == "mpc"
 
 
+def test_the_planners_thread_count_changes_no_episode_so_a_cache_serves_any(tmp_path):
+    """Oracle: the run computed with one thread. Two threads compute the same episodes (the same curve,
+    controllers and results), and a one-thread run finds every episode the two-thread run cached."""
+    import csv
+
+    from wnepo.train import run_training
+
+    def run(name, *extra):
+        run_dir = tmp_path / name
+        results = run_training(_compose("expert.episodes_per_condition=2", "algo.iterations=null", *extra), run_dir)
+        with open(run_dir / "curve.csv", newline="") as f:
+            return results, list(csv.DictReader(f))
+
+    cache = f"expert.cache_dir={tmp_path / 'cache'}"
+    one = run("one", "expert.threads=1")
+    two = run("two", "expert.threads=2", cache)
+    one_cached = run("one_cached", "expert.threads=1", cache)
+    assert two[0]["expert_episodes_computed"] == 2
+    assert one_cached[0]["expert_episodes_cached"] == 2 and one_cached[0]["expert_episodes_computed"] == 0
+    drop = ("expert_episodes_computed", "expert_episodes_cached")
+    for other in (two, one_cached):
+        assert {k: v for k, v in other[0].items() if k not in drop} == {k: v for k, v in one[0].items()
+                                                                         if k not in drop}
+        assert other[1] == one[1]
+
+
 def test_a_damaged_cache_entry_is_recomputed(tmp_path):
     from wnepo.train import run_training
 

@@ -44,8 +44,10 @@ from wnepo.envs.runtime_state import capture_env_state, restore_env_state
 
 log = logging.getLogger(__name__)
 
-#: Keys of ``cfg.expert`` that say how much of the expert a run uses, not what an episode is.
-RUN_KEYS = ("cache_dir", "episodes_per_condition", "eval_trials", "holdout_episodes", "run_suffix")
+#: Keys of ``cfg.expert`` that say how much of the expert a run uses or how it is computed, not what an
+#: episode is: the planner's ``threads`` only split its rollouts, and an episode is the same with any number
+#: (tested), so machines with other core counts share a cache.
+RUN_KEYS = ("cache_dir", "episodes_per_condition", "eval_trials", "holdout_episodes", "run_suffix", "threads")
 #: The code an MPC episode depends on: whole modules (relative to the ``wnepo`` package) and, of a module
 #: that holds more than the expert needs, the functions it uses. Their text is part of
 #: every key, so that editing the planner, its cost, the env or the episode loop invalidates the cache while
