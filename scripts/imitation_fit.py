@@ -65,23 +65,25 @@ def step_chatter(targets: list[torch.Tensor]) -> float:
 
 
 def gps_config(overrides: list[str]):
-    """``cfg.algo`` of ``algo=gps`` with ``overrides``: the network (``algo.actor``, ``algo.obs_norm``) and the
-    regression (``algo.badmm``) that the guided methods' policy step uses."""
+    """The config of ``algo=gps`` with ``overrides``: the network (``algo.actor``, ``algo.obs_norm``) and the
+    regression (``algo.badmm``, ``faults.max_consecutive``) that the guided methods' policy step uses."""
     from wnepo.schema import compose_packaged
 
-    return compose_packaged(["algo=gps", *overrides]).algo
+    return compose_packaged(["algo=gps", *overrides])
 
 
-def fit(train, held, weighting: str, epochs: int, *, clip: float, seed: int, algo) -> dict:
+def fit(train, held, weighting: str, epochs: int, *, clip: float, seed: int, cfg) -> dict:
     """One policy step as the guided methods take it (:func:`~wnepo.gps.trainer.fit_policy`, its optimiser from
-    :func:`~wnepo.gps.trainer.policy_step_state`) on a fresh network of ``algo``, ``epochs`` long."""
+    :func:`~wnepo.gps.trainer.policy_step_state`) on a fresh network of ``cfg.algo``, ``epochs`` long."""
+    algo = cfg.algo
     obs, target, precision = (torch.cat([ep[i] for ep in train]) for i in range(3))
     settings = dataclasses.replace(settings_from_config(algo), policy_epochs=epochs, imitation_weights=weighting,
                                    precision_clip=clip)
     torch.manual_seed(seed)
     actor, normalizer = actor_from_config(algo, obs.shape[1], target.shape[1])
     normalizer.update(obs)
-    _, optimizer, generator, faults = policy_step_state(settings, actor, obs.shape[1], seed, 10)
+    _, optimizer, generator, faults = policy_step_state(settings, actor, obs.shape[1], seed,
+                                                          int(cfg.faults.max_consecutive))
     fit_policy(actor, optimizer, obs, target, precision, settings, generator=generator, faults=faults)
     with torch.no_grad():
         train_rmse = rmse(actor.mean(obs).clamp(-1, 1), target)
@@ -119,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [w for w in weights if w not in IMITATION_WEIGHTS]
     if unknown:
         parser.error(f"--weights: unknown {unknown}; valid: {', '.join(IMITATION_WEIGHTS)}")
-    algo = gps_config(args.override)
+    cfg = gps_config(args.override)
+    algo = cfg.algo
     clip = args.clip if args.clip is not None else float(algo.badmm.precision_clip)
     network = {"hidden_sizes": list(algo.actor.hidden_sizes), "activation": str(algo.actor.activation),
                "policy_lr": float(algo.badmm.policy_lr), "policy_batch_size": int(algo.badmm.policy_batch_size)}
@@ -149,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     for weighting in weights:
         for size in sizes:
             for epochs in (int(e) for e in args.epochs.split(",")):
-                row = fit(pool[:size], held, weighting, epochs, clip=clip, seed=args.seed, algo=algo)
+                row = fit(pool[:size], held, weighting, epochs, clip=clip, seed=args.seed, cfg=cfg)
                 rows.append(row)
                 print(f"{weighting:10s} {size:8d} {epochs:6d} {row['train_rmse']:10.3f} {row['holdout_rmse']:13.3f}",
                       flush=True)

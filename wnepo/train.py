@@ -59,7 +59,7 @@ from wnepo.render import (
     write_video,
 )
 from wnepo.reporting.figures import plot_learning_curve, write_run_figures
-from wnepo.reporting.methods import method_id
+from wnepo.reporting.methods import config_method_id
 from wnepo.runfiles import folder_part
 from wnepo.validation import validate_config
 
@@ -229,10 +229,7 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
     if recorder.history:
         plot_learning_curve(recorder.history, run_dir / "curve.png",
                             title=f"{cfg.algo.name} on {cfg.env.name}, seed {cfg.seed}")
-    write_run_figures(run_dir, method_id(cfg.algo.name, OmegaConf.select(cfg, "expert.name"),
-                                         OmegaConf.select(cfg, "buffer.kind"),
-                                         OmegaConf.select(cfg, "algo.buffer_transitions"),
-                                         results["imitation_weights"]),
+    write_run_figures(run_dir, config_method_id(cfg),
                       f"{algo.run_label}, seed {cfg.seed}")  # fig4.png, fig5.png where the method logs iterations
     start = time.perf_counter()
     write_walk(algo, cfg, run_dir, env_options)

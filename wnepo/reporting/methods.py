@@ -52,6 +52,16 @@ def method_id(algo: str | None, expert: str | None, buffer: str | None = None,
     return "+".join(parts)
 
 
+def config_method_id(config) -> str | None:
+    """:func:`method_id` of a run's config: a composed ``DictConfig`` or the plain mapping that
+    ``.hydra/config.yaml`` holds (``algo.name``, ``expert.name``, ``buffer.kind``, ``algo.buffer_transitions``,
+    ``algo.badmm.imitation_weights``; any of them may be missing)."""
+    algo = config.get("algo") or {}
+    return method_id(algo.get("name"), (config.get("expert") or {}).get("name"),
+                     (config.get("buffer") or {}).get("kind"), algo.get("buffer_transitions"),
+                     (algo.get("badmm") or {}).get("imitation_weights"))
+
+
 def method_order(algos: Iterable[str]) -> list[str]:
     """The paper's Table 3 order, each method's other-expert variants right after it, then any other method
     alphabetically."""

@@ -21,7 +21,7 @@ from wnepo.reporting.measures import (
     number,
     walk_touchdowns,
 )
-from wnepo.reporting.methods import method_id
+from wnepo.reporting.methods import config_method_id, method_id
 from wnepo.runfiles import IMITATION_FIELDS
 
 REQUIRED_RESULT_KEYS = ("algo", "env", "eval_distance_m_mean", "eval_fall_rate")
@@ -98,11 +98,8 @@ def _read_run_config(run: Run) -> None:
 
     try:
         config = yaml.safe_load(config_path.read_text()) or {}
-        algo = config.get("algo") or {}
-        run.imitation_weights = (algo.get("badmm") or {}).get("imitation_weights")
-        run.algo = method_id(algo.get("name"), (config.get("expert") or {}).get("name"),
-                             (config.get("buffer") or {}).get("kind"), algo.get("buffer_transitions"),
-                             run.imitation_weights)
+        run.imitation_weights = ((config.get("algo") or {}).get("badmm") or {}).get("imitation_weights")
+        run.algo = config_method_id(config)
         run.env = (config.get("env") or {}).get("name")
         run.seed = config.get("seed")
     except (yaml.YAMLError, AttributeError) as err:
