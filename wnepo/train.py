@@ -241,10 +241,10 @@ def run_training(cfg: DictConfig, run_dir: Path) -> dict:
 def stop_reason(cfg: DictConfig, spent_budget: str | None, summary: dict) -> str:
     """The key that ended training, for ``results.json`` (the Table 3 issue: "report which cap bound each run"):
     ``algo.time_limit_s`` (the method's wall-clock cap), ``budget.episodes``, ``budget.env_steps``,
-    ``expert.episodes_per_condition`` (every condition spent its expert episodes), ``converged`` (iLQG's
-    convergence test with ``algo.stop_when_converged``), ``algo.iterations``, or ``none of the caps`` (the
-    method ended for a reason of its own). ``spent_budget`` is the recorder's
-    (:attr:`~wnepo.recording.EpisodeRecorder.spent_budget`), ``summary`` what the method recorded
+    ``expert.episodes_per_condition`` (every condition spent its expert episodes), ``converged`` (the controllers'
+    convergence test, Algorithm 1 line 10, with ``algo.stop_when_converged``: ilqg, gps, we_gps),
+    ``algo.iterations``, or ``none of the caps`` (the method ended for a reason of its own). ``spent_budget`` is
+    the recorder's (:attr:`~wnepo.recording.EpisodeRecorder.spent_budget`), ``summary`` what the method recorded
     (``run.summary``)."""
     if summary.get("stopped_by_time_limit"):
         return "algo.time_limit_s"
@@ -254,7 +254,8 @@ def stop_reason(cfg: DictConfig, spent_budget: str | None, summary: dict) -> str
     conditions = OmegaConf.select(cfg, "algo.num_conditions")
     if limit is not None and conditions is not None and summary.get("expert_episodes") == int(limit) * int(conditions):
         return "expert.episodes_per_condition"
-    if summary.get("ilqg_converged_iteration") is not None and OmegaConf.select(cfg, "algo.stop_when_converged"):
+    converged = summary.get("ilqg_converged_iteration", summary.get("controllers_converged_iteration"))
+    if converged is not None and OmegaConf.select(cfg, "algo.stop_when_converged"):
         return "converged"
     if OmegaConf.select(cfg, "algo.iterations") is not None:
         return "algo.iterations"

@@ -17,7 +17,7 @@ algo:
   min_eta: 1.0e-8             # bracket of the eta search; cbfinn defaults
   max_eta: 1.0e16
   converge_tol: 0.5           # alpha of Algorithm 1 line 10: |E_p[l] - E_p^[l]| <= alpha (cost units: about 1/50 of standing's -25)
-  stop_when_converged: false  # end training at the first iteration whose every condition meets converge_tol
+  stop_when_converged: false  # ilqg, gps, we_gps: end training at the first iteration whose every condition meets converge_tol
   min_alive_samples: 2        # steps with fewer live samples (after falls) get the fallen-state-held dynamics
   regularization: 1.0e-6      # ridge on cov(z,z) of the fit (raised x100 up to twice if the fit fails); cbfinn
   deterministic_rollouts: true  # one extra noise-free rollout per condition and iteration (logged, not a training episode)

@@ -18,7 +18,7 @@ from wnepo.gps.trainer import NonFinitePolicyError, buffer_contents
 from wnepo.recording import EpisodeRecorder
 from wnepo.reporting import PAPER_ORDER
 from wnepo.runfiles import ITERATIONS_FIELDS
-from wnepo.train import run_training
+from wnepo.train import run_training, stop_reason
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -162,6 +162,8 @@ def test_wnepo_practice_draws_from_a_buffer_of_controller_and_policy_trajectorie
     ("wnepo", "buffer=fifo", "algo=wnepo keeps its experiences in the weighted buffer D"),
     ("wnepo", "algo.practice.critic_warmup_steps=-1", "algo.practice.critic_warmup_steps=-1 must be an integer >= 0"),
     ("gps_ppo", "algo.max_imitation_fraction=2", "algo.max_imitation_fraction=2 must be a number in"),
+    ("gps_ppo", "algo.stop_when_converged=true", "algo=gps_ppo switches to PPO where the controllers converge"),
+    ("wnepo", "algo.stop_when_converged=true", "algo=wnepo switches to PPO where the controllers converge"),
 ])
 def test_config_checks_name_the_key(algo, override, match):
     cfg = compose_config(algo, override)
@@ -271,6 +273,25 @@ def test_practice_controllers_never_overspend_the_budget(tmp_path):
     policy_steps = sum(int(t.shape[0]) for t in algo.buffer.storage.trajectories()
                        if int(t.get(TRAJ_SOURCE_KEY)[0]) == SOURCE_POLICY)
     assert policy_steps <= recorder.env_steps
+
+
+@pytest.mark.parametrize("algo_name", ["gps", "we_gps"])
+def test_stop_when_converged_ends_gps_at_the_first_converged_iteration(tmp_path, algo_name):
+    """With a tolerance every gap meets, Algorithm 1 line 10's test passes on iteration 0: the run stops there
+    (4 of its 40 episodes) and says so; without ``algo.stop_when_converged`` the same run spends the budget."""
+    (tmp_path / "stop").mkdir()
+    algo = build(tmp_path / "stop", algo_name, "algo.stop_when_converged=true", "algo.converge_tol=1e12")
+    algo.train()
+    assert algo.run.recorder.episodes == 4 and len(algo.guidance.history) == 1
+    assert algo.run.summary["controllers_converged_iteration"] == 0
+    assert stop_reason(algo.cfg, algo.run.recorder.spent_budget, algo.run.summary) == "converged"
+    algo.train()  # as a resumed run: it stays stopped
+    assert algo.run.recorder.episodes == 4
+    (tmp_path / "go").mkdir()
+    algo = build(tmp_path / "go", algo_name, "algo.converge_tol=1e12", episodes=12)
+    algo.train()
+    assert algo.run.recorder.episodes == 12 and len(algo.guidance.history) == 3
+    assert stop_reason(algo.cfg, algo.run.recorder.spent_budget, algo.run.summary) == "budget.episodes"
 
 
 def test_a_run_that_never_switches_records_null_switch_entries(tmp_path):

@@ -337,7 +337,9 @@ class Guidance:
             self._writer.__exit__(None, None, None)
             self._imitation_file.close()
             self._writer = None
-        self.run.summary.update({"gps_iterations": len(self.history), **self.switch, **self.expert.summary()})
+        converged = next((e.iteration for e in self.history if e.controllers.converged), None)
+        self.run.summary.update({"gps_iterations": len(self.history), "controllers_converged_iteration": converged,
+                                 **self.switch, **self.expert.summary()})
 
     def _write(self, entry: GPSIterationLog, phase: str) -> None:
         if self._writer is None:
@@ -417,7 +419,13 @@ class GPSAlgorithm(Algorithm):
             self.guidance.close()
 
     def _continues(self, max_iterations) -> bool:
-        return (not self.run.recorder.exhausted and self.guidance.expert_budget_left()
+        """Whether another iteration runs: budget, expert budget and ``algo.iterations`` left, and, with
+        ``algo.stop_when_converged``, the last iteration's controllers not yet converged (Algorithm 1 line 10's
+        test, every condition within ``algo.converge_tol``; a resumed run that stopped there stays stopped)."""
+        history = self.guidance.history
+        converged = bool(self.cfg.algo.get("stop_when_converged")) and bool(history) \
+            and history[-1].controllers.converged
+        return (not converged and not self.run.recorder.exhausted and self.guidance.expert_budget_left()
                 and (max_iterations is None or self.guidance.trainer.iteration < max_iterations))
 
     def evaluation_policy(self, trial: int) -> tuple[Any, dict]:
@@ -441,6 +449,14 @@ class WEGPSAlgorithm(GPSAlgorithm):
     weighted = True
 
 
+def refuse_stop_when_converged(cfg: DictConfig) -> None:
+    """gps_ppo and wnepo turn Algorithm 1 line 10's test into their switch to PPO, so ``algo.stop_when_converged``
+    (end the run there, for ilqg, gps and we_gps) would end them before their second phase."""
+    if cfg.algo.get("stop_when_converged"):
+        raise ConfigError(f"algo.stop_when_converged=true: algo={cfg.algo.name} switches to PPO where the "
+                          f"controllers converge instead of stopping; leave it false")
+
+
 class GPSPPOAlgorithm(PPOAlgorithm):
     """``algo=gps_ppo``: GPS until the controllers converge, then on-policy PPO from the imitated network."""
 
@@ -450,6 +466,7 @@ class GPSPPOAlgorithm(PPOAlgorithm):
     def validate_config(cls, cfg: DictConfig) -> None:
         validate_badmm_config(cfg)
         validate_ppo_config(cfg)
+        refuse_stop_when_converged(cfg)
 
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)

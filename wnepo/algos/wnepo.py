@@ -46,7 +46,7 @@ from omegaconf import DictConfig
 from tensordict import TensorDictBase
 
 from wnepo.algos.base import RunContext
-from wnepo.algos.gps import NO_SWITCH, Guidance, PhaseSwitch, validate_badmm_config
+from wnepo.algos.gps import NO_SWITCH, Guidance, PhaseSwitch, refuse_stop_when_converged, validate_badmm_config
 from wnepo.algos.ppo_weighted import WEPPOAlgorithm, validate_we_ppo_config
 from wnepo.buffers import MASK_KEY, SOURCE_POLICY, TRAJ_SOURCE_KEY
 from wnepo.errors import ConfigError, is_int, is_number
@@ -56,6 +56,7 @@ def validate_wnepo_config(cfg: DictConfig) -> None:
     """WE-PPO's, BADMM's and iLQG's checks, the switch and the practice keys; one line per failure."""
     validate_badmm_config(cfg)
     validate_we_ppo_config(cfg)
+    refuse_stop_when_converged(cfg)
     a = cfg.algo
     if cfg.buffer.get("kind") != "weighted":
         raise ConfigError(f"buffer.kind={cfg.buffer.get('kind')!r}: algo=wnepo keeps its experiences in the weighted "
