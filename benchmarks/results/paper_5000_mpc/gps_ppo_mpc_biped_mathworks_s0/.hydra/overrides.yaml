@@ -1,0 +1,10 @@
+- +experiment=paper
+- env=biped_mathworks
+- expert=mpc
+- expert.episodes_per_condition=5
+- expert.cache_dir=outputs/mpc_cache
+- algo.badmm.imitation_weights=uniform
+- algo=gps_ppo
+- seed=0
+- algo.time_limit_s=3000
+- progress=False
