@@ -30,6 +30,8 @@ def _cfg(**overrides):
     ({"expert__episodes_per_condition": 5}, None, {"expert_episodes": 20}, "expert.episodes_per_condition"),
     ({"expert__episodes_per_condition": 5}, None, {"expert_episodes": 19}, "none of the caps"),
     ({}, None, {"ilqg_converged_iteration": 2}, "converged"),
+    ({}, None, {"controllers_converged_iteration": 5}, "converged"),
+    ({"algo__stop_when_converged": False}, None, {"controllers_converged_iteration": 5}, "none of the caps"),
     ({"algo__stop_when_converged": False, "algo__iterations": 3}, None, {"ilqg_converged_iteration": 2},
      "algo.iterations"),
     ({"algo__iterations": 3}, None, {"ilqg_converged_iteration": None}, "algo.iterations"),
