@@ -555,3 +555,21 @@ def test_a_seed_repeated_within_a_method_is_noted(tmp_path):
     text = (sweep / "report" / "table3.md").read_text()
     assert text.count("seed 0 of gps+mpc appears in 2 runs") == 2
     assert "seed 1 of gps+mpc appears" not in text
+
+
+def test_the_cap_that_ended_each_run_is_listed_per_method(tmp_path):
+    """results.json's stop_reason and episodes, seed by seed, under the method's label; a run from before the key
+    says so rather than passing for a full one."""
+    sweep = tmp_path / "sweep"
+    for name, algo, seed, reason in [("gps_biped_s1", "gps", 1, "budget.episodes"), ("gps_biped_s0", "gps", 0,
+                                      "converged"), ("ppo_biped_s0", "ppo", 0, None)]:
+        run = make_run(sweep, name, algo=algo, seed=seed, distance=1.0, returns=[1.0] * (3 + seed))
+        if reason:
+            results = json.loads((run / "results.json").read_text())
+            (run / "results.json").write_text(json.dumps({**results, "stop_reason": reason}))
+    assert main([str(sweep)]) == 0
+    text = (sweep / "report" / "table3.md").read_text()
+    section = text.split("## What ended each run")[1].split("##")[0]
+    assert "- GPS: seed 0: `converged` at episode 3; seed 1: `budget.episodes` at episode 4" in section
+    assert "- PPO: seed 0: not recorded at episode 3" in section
+    assert section.index("- GPS:") < section.index("- PPO:")  # the paper's order

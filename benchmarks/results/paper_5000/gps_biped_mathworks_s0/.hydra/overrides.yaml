@@ -1,0 +1,7 @@
+- +experiment=paper
+- env=biped_mathworks
+- algo=gps
+- seed=0
+- algo.stop_when_converged=true
+- budget.episodes=2300
+- progress=false

@@ -1,0 +1,5 @@
+- +experiment=paper
+- env=biped_mathworks
+- algo=ilqg
+- seed=1
+- progress=False
