@@ -1,0 +1,7 @@
+- +experiment=paper
+- env=biped_mathworks
+- progress=false
+- algo.stop_when_converged=true
+- budget.episodes=2300
+- algo=we_gps
+- seed=1
