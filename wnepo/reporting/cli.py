@@ -89,7 +89,8 @@ def write_report(runs: list[Run], problems: list[Run], out: Path, *, env: str, r
     rows = table_rows(methods)
     efficiency = sample_efficiency(methods)
     write_table_csv(rows, out / "table3.csv")
-    write_table_md(rows, out / "table3.md", env=env, root_name=root_name, runs=runs, problems=problems,
+    write_table_md(rows, out / "table3.md", env=env, root_name=root_name, runs=runs, methods=methods,
+                   problems=problems,
                    figures=figures, video=video,
                    efficiency=efficiency if {"wnepo", "ppo"} & set(by_algo) else None)
     write_runs_csv(runs + problems, out / "runs.csv")

@@ -57,7 +57,7 @@ def write_table_csv(rows: list[dict], path: Path) -> None:
 
 
 def write_table_md(rows: list[dict], path: Path, *, env: str, root_name: str, runs: list[Run],
-                   problems: list[Run], figures: dict[str, str], video: str | None,
+                   methods: list[MethodSummary], problems: list[Run], figures: dict[str, str], video: str | None,
                    efficiency: dict | None = None) -> None:
     valid = [r for r in runs if r.ok]
     lines = [f"# Table 3 on `{env}`", "",
@@ -70,8 +70,8 @@ def write_table_md(rows: list[dict], path: Path, *, env: str, root_name: str, ru
         source = "measured" if row["source"] == "measured" else "paper"
         seeds = str(row.get("seeds", ""))
         lines.append(f"| {row['label']} | {source} | {seeds} | " + " | ".join(row["_cells"]) + " |")
-    if valid:
-        lines += ["", "## What ended each run", ""] + cap_lines(valid)
+    if methods:
+        lines += ["", "## What ended each run", ""] + cap_lines(methods)
     if efficiency is not None:
         lines += ["", "## Sample efficiency", "", efficiency_line(efficiency)]
     if problems:
@@ -102,21 +102,18 @@ WALK_DEFINITION = (f"`time_to_walk_episode`, the first training episode at which
                    f"least {WALK_MIN_DISTANCE:g} m")
 
 
-def cap_lines(runs: list[Run]) -> list[str]:
+def cap_lines(methods: list[MethodSummary]) -> list[str]:
     """One line per method: the key that ended each seed's training (``results.json``'s ``stop_reason``: a
     budget, a wall-clock cap, Algorithm 1 line 10's test, the expert's episodes; 'not recorded' for runs made
     before the key existed) and the episodes spent by then, so a capped run is never read as a full one."""
-    by_method: dict[str, list[Run]] = {}
-    for run in runs:
-        by_method.setdefault(run.algo, []).append(run)
     lines = []
-    for algo in method_order(set(by_method)):
+    for method in methods:
         cells = []
-        for run in sorted(by_method[algo], key=lambda r: (r.seed is None, r.seed or 0, r.name)):
+        for run in method.runs:
             reason = run.results.get("stop_reason")
             cells.append(f"seed {run.seed}: {f'`{reason}`' if reason else 'not recorded'} at episode "
                          f"{run.results.get('episodes')}")
-        lines.append(f"- {label(algo)}: " + "; ".join(cells))
+        lines.append(f"- {label(method.algo)}: " + "; ".join(cells))
     return lines
 
 
