@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from wnepo.reporting import convergence_episode, count_touchdowns, main, method_id, moving_mean, walk_touchdowns
 from wnepo.reporting.figures import FIG8_SPAN_RATIO, _pyplot, _variant_line, _variant_marker, span_panels
+from wnepo.reporting.methods import label
 
 FIGURES = ("fig4.png", "fig5.png", "fig6.png", "fig7.png", "fig8.png")
 
@@ -413,9 +414,21 @@ def test_guided_runs_that_imitate_by_other_weights_are_methods_of_their_own(tmp_
     (("gps", "mpc", None, None, "uniform"), "gps+mpc+uniform"),
     (("wnepo", "lqr", None, None, "clipped"), "wnepo+clipped"),
     (("we_gps", "mpc", None, None, "precision"), "we_gps+mpc"), (("ppo", None, None, None, None), "ppo"),
+    # so does a σ set at the switch to PPO; null (or a non-number) names none
+    (("wnepo", "mpc", None, None, "uniform", 0.6), "wnepo+mpc+uniform+std0.6"),
+    (("gps_ppo", "lqr", None, None, None, 1), "gps_ppo+std1"), (("gps_ppo", None, None, None, None, None), "gps_ppo"),
+    (("gps_ppo", None, None, None, None, True), "gps_ppo"),
 ])
 def test_method_ids(args, expected):
     assert method_id(*args) == expected
+
+
+@pytest.mark.parametrize(("algo", "expected"), [
+    ("wnepo+mpc+uniform+std0.6", "WNEPO (MPC expert, least-squares imitation, σ 0.6 at the switch)"),
+    ("gps_ppo+std1", "GPS-PPO (σ 1 at the switch)"), ("gps+stdev", "GPS (stdev)"), ("gps+mpc", "GPS (MPC expert)"),
+])
+def test_labels_name_each_variant(algo, expected):
+    assert label(algo) == expected
 
 
 def test_time_to_walk_and_wnepos_sample_efficiency_over_ppo_seed_by_seed(tmp_path):

@@ -164,6 +164,9 @@ def test_wnepo_practice_draws_from_a_buffer_of_controller_and_policy_trajectorie
     ("gps_ppo", "algo.max_imitation_fraction=2", "algo.max_imitation_fraction=2 must be a number in"),
     ("gps_ppo", "algo.stop_when_converged=true", "algo=gps_ppo switches to PPO where the controllers converge"),
     ("wnepo", "algo.stop_when_converged=true", "algo=wnepo switches to PPO where the controllers converge"),
+    ("gps_ppo", "algo.switch_std=0", "algo.switch_std=0 must be null (keep the imitated σ of Eq. 24) or a number in"),
+    ("wnepo", "algo.switch_std=9", "algo.switch_std=9 must be null"),
+    ("wnepo", "algo.switch_std=wide", "algo.switch_std='wide' must be null"),
 ])
 def test_config_checks_name_the_key(algo, override, match):
     cfg = compose_config(algo, override)
@@ -292,6 +295,28 @@ def test_stop_when_converged_ends_gps_at_the_first_converged_iteration(tmp_path,
     algo.train()
     assert algo.run.recorder.episodes == 12 and len(algo.guidance.history) == 3
     assert stop_reason(algo.cfg, algo.run.recorder.spent_budget, algo.run.summary) == "budget.episodes"
+
+
+@pytest.mark.parametrize("algo_name", ["gps_ppo", "wnepo"])
+@pytest.mark.parametrize("switch_std", [None, 0.6])
+def test_the_switch_sets_sigma_to_switch_std_or_keeps_the_imitated_one(tmp_path, monkeypatch, algo_name, switch_std):
+    switch_now = "algo.switch_tol=1e9" if algo_name == "wnepo" else "algo.converge_tol=1e12"  # after iteration 0
+    algo = build(tmp_path, algo_name, f"algo.switch_std={'null' if switch_std is None else switch_std}", switch_now,
+                 "algo.max_imitation_fraction=null", episodes=8)
+    second_phase = type(algo).__mro__[1]  # PPO (gps_ppo) or WE-PPO (wnepo), to which the switch hands over
+    observations = torch.randn(3, algo.actor.net.hidden[0].in_features)
+    stds = []
+    monkeypatch.setattr(second_phase, "train", lambda self: stds.append(self.actor.std(observations).detach()))
+    algo.train()
+    assert len(stds) == 1, "the run never reached its PPO phase"
+    imitated = algo.guidance.history[-1].policy_std  # mean over the action dimensions
+    assert torch.allclose(stds[0], stds[0][:1].expand_as(stds[0]))  # state-independent either way
+    if switch_std is None:
+        assert float(stds[0].mean()) == pytest.approx(imitated, rel=1e-5)
+    else:
+        assert torch.allclose(stds[0], torch.full_like(stds[0], switch_std), rtol=1e-6)
+    assert abs(imitated - 0.6) > 0.05  # Eq. 24's σ differs from the value set, so the test tells them apart
+    assert algo.run.summary["switch_std"] == switch_std and algo.run.summary["imitated_std"] == pytest.approx(imitated)
 
 
 def test_a_run_that_never_switches_records_null_switch_entries(tmp_path):

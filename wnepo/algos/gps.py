@@ -10,7 +10,8 @@
 * ``gps_ppo`` — ``gps`` until the controllers' cost converges (Algorithm 1 line 10: every condition's
   |E_p[l] − E_p̂[l]| <= ``algo.converge_tol``; or when the imitation phase would overrun
   ``algo.max_imitation_fraction`` of the budget), then PPO (:mod:`wnepo.algos.ppo`) on on-policy data only, no
-  buffer, starting from the imitated network (its mean, and the state-independent σ of Eq. 24).
+  buffer, starting from the imitated network (its mean, and the state-independent σ of Eq. 24, or
+  ``algo.switch_std`` where set: :func:`reset_std_at_switch`).
 
 The policy evaluated at the end is the network (the protocol of :mod:`wnepo.evaluate`). Logs:
 ``iterations.csv`` (``ITERATIONS_FIELDS``, then :data:`GPS_FIELDS`: the policy's and the controllers'
@@ -457,6 +458,38 @@ def refuse_stop_when_converged(cfg: DictConfig) -> None:
                           f"controllers converge instead of stopping; leave it false")
 
 
+def validate_switch_std(cfg: DictConfig) -> None:
+    """gps_ppo and wnepo: ``algo.switch_std`` is null or a σ within ``[algo.actor.min_std, algo.actor.max_std]``."""
+    value = cfg.algo.get("switch_std")
+    if value is None:
+        return
+    low, high = float(cfg.algo.actor.min_std), float(cfg.algo.actor.max_std)
+    if not (is_number(value) and low <= value <= high):
+        raise ConfigError(f"algo.switch_std={value!r} must be null (keep the imitated σ of Eq. 24) or a number in "
+                          f"[algo.actor.min_std, algo.actor.max_std] = [{low:g}, {high:g}]")
+
+
+def reset_std_at_switch(cfg: DictConfig, actor, guidance: Guidance) -> dict[str, Any]:
+    """The policy's exploration noise at the switch to PPO (gps_ppo, wnepo): with ``algo.switch_std`` set, σ(x)
+    becomes that value in every action dimension (state-independent, as Eq. 24 leaves it); null keeps the
+    imitated Σ^π of Eq. 24.
+
+    The paper leaves open what σ the second phase starts from. Eq. 24 sets Σ^π from the controllers'
+    covariances, which are small where they converged: on ``biped_mathworks`` the imitated σ is about 0.09
+    (paper's iLQG) and 0.02 (MPC expert), against PPO's own start of 0.6 (``algo.actor.init_std``).
+
+    Returns:
+        what ``results.json`` records: ``switch_std`` (the value set, or None) and ``imitated_std`` (the
+        policy's mean σ after the last imitation step, None before any).
+    """
+    value = cfg.algo.get("switch_std")
+    imitated = float(guidance.history[-1].policy_std) if guidance.history else None
+    if value is not None:
+        actor.set_state_independent_std(torch.full((actor.action_dim,), float(value)))
+        log.info("%s: σ set to %g at the switch to PPO (imitated σ %s)", cfg.algo.name, float(value), imitated)
+    return {"switch_std": None if value is None else float(value), "imitated_std": imitated}
+
+
 class GPSPPOAlgorithm(PPOAlgorithm):
     """``algo=gps_ppo``: GPS until the controllers converge, then on-policy PPO from the imitated network."""
 
@@ -467,6 +500,7 @@ class GPSPPOAlgorithm(PPOAlgorithm):
         validate_badmm_config(cfg)
         validate_ppo_config(cfg)
         refuse_stop_when_converged(cfg)
+        validate_switch_std(cfg)
 
     def __init__(self, cfg: DictConfig, run: RunContext):
         super().__init__(cfg, run)
@@ -484,7 +518,8 @@ class GPSPPOAlgorithm(PPOAlgorithm):
             if reason is None:
                 return
             self.phase = "ppo"
-            self.guidance.switch = self.guidance.switch_record(reason)
+            self.guidance.switch = {**self.guidance.switch_record(reason),
+                                    **reset_std_at_switch(self.cfg, self.actor, self.guidance)}
             self.run.summary.update(self.guidance.switch)
         super().train()
 

@@ -25,6 +25,10 @@ iteration is one expert episode per condition and Eq. 25 at λ = 0; the switch c
 cost gap of line 10 is not defined for a planner that takes no controller step; in the practice phase the
 expert adds one episode per condition every ``controller_every`` updates while its budget lasts.
 
+**The σ at the switch** (``algo.switch_std``, as for ``gps_ppo``): null keeps the imitated Σ^π of Eq. 24; a
+number sets σ(x) to it in every action dimension when the practice phase begins
+(:func:`wnepo.algos.gps.reset_std_at_switch`).
+
 **Controller steps in D under PPO.** Their stored ``action_log_prob`` is the controller's log p(u|x), the
 density they were drawn from, so the ratio π_θ/μ is a true importance ratio. By default
 (``algo.importance_weights=truncated``) it is capped at ``algo.max_importance_ratio`` (ρ̄ = 1) and clipping acts
@@ -46,7 +50,15 @@ from omegaconf import DictConfig
 from tensordict import TensorDictBase
 
 from wnepo.algos.base import RunContext
-from wnepo.algos.gps import NO_SWITCH, Guidance, PhaseSwitch, refuse_stop_when_converged, validate_badmm_config
+from wnepo.algos.gps import (
+    NO_SWITCH,
+    Guidance,
+    PhaseSwitch,
+    refuse_stop_when_converged,
+    reset_std_at_switch,
+    validate_badmm_config,
+    validate_switch_std,
+)
 from wnepo.algos.ppo_weighted import WEPPOAlgorithm, validate_we_ppo_config
 from wnepo.buffers import MASK_KEY, SOURCE_POLICY, TRAJ_SOURCE_KEY
 from wnepo.errors import ConfigError, is_int, is_number
@@ -57,6 +69,7 @@ def validate_wnepo_config(cfg: DictConfig) -> None:
     validate_badmm_config(cfg)
     validate_we_ppo_config(cfg)
     refuse_stop_when_converged(cfg)
+    validate_switch_std(cfg)
     a = cfg.algo
     if cfg.buffer.get("kind") != "weighted":
         raise ConfigError(f"buffer.kind={cfg.buffer.get('kind')!r}: algo=wnepo keeps its experiences in the weighted "
@@ -114,7 +127,8 @@ class WNEPOAlgorithm(WEPPOAlgorithm):
         if self.phase == "practice":
             return
         self.phase = "practice"
-        self.guidance.switch = self.guidance.switch_record(reason)
+        self.guidance.switch = {**self.guidance.switch_record(reason),
+                                **reset_std_at_switch(self.cfg, self.actor, self.guidance)}
 
     def warm_up_critic(self, steps: int) -> list[float]:
         """Critic-only gradient steps on sequences of D before the first PPO update (``algo.practice.

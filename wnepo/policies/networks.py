@@ -194,6 +194,11 @@ class GaussianActor(ProbabilisticActor):
         """σ(x) ``(*, dU)``."""
         return self.net(observation)[1]
 
+    @property
+    def action_dim(self) -> int:
+        """dU, the size of an action."""
+        return self.net.mean_head.out_features
+
     def set_state_independent_std(self, std: torch.Tensor) -> None:
         """See :meth:`GaussianPolicyNet.set_state_independent_std` (Eq. 24)."""
         self.net.set_state_independent_std(std)

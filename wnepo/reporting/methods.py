@@ -14,6 +14,8 @@ LABELS = {"ilqg": "iLQG", "gps": "GPS", "we_gps": "WE-GPS", "ppo": "PPO", "we_pp
 EXPERT_LABELS = {"mpc": "MPC expert", "weighted": "weighted buffer; beyond the paper",
                  "fifo": "FIFO buffer; beyond the paper",
                  "uniform": "least-squares imitation", "clipped": "clipped-precision imitation"}
+#: How a method's id names the σ set at the switch to PPO (``algo.switch_std``): ``std0.6``.
+SWITCH_STD_TAG = "std"
 #: Methods beyond the paper whose report rows are one per buffer (``td3+weighted``, ``td3+fifo``...).
 BUFFER_METHODS = ("td3", "sac")
 #: The buffer size of the off-policy comparison (``algo.buffer_transitions`` in ``conf/algo/td3.yaml``); a run
@@ -27,13 +29,15 @@ PAPER_TABLE3 = {"ilqg": (4.56, 77.9, 1100), "gps": (4.49, 78.0, 1400), "we_gps":
 
 
 def method_id(algo: str | None, expert: str | None, buffer: str | None = None,
-              buffer_transitions: int | None = None, imitation_weights: str | None = None) -> str | None:
+              buffer_transitions: int | None = None, imitation_weights: str | None = None,
+              switch_std: float | None = None) -> str | None:
     """The method a run belongs to in the report: its ``algo``, or ``ALGO+EXPERT`` when it ran with another
     expert than the default (``"gps+mpc"`` for ``algo=gps expert=mpc``), so that one report can hold both; for
     the off-policy methods (:data:`BUFFER_METHODS`) ``ALGO+BUFFER`` (``"td3+weighted"``, ``"td3+fifo"``), with
     the buffer's size appended where it is not :data:`COMPARISON_BUFFER_TRANSITIONS` (``"td3+fifo1e6"``). A
     guided run whose imitation is weighted otherwise than Eq. 25 (``algo.badmm.imitation_weights``, any value
-    but ``precision``) appends it: ``"gps+mpc+uniform"``, ``"wnepo+clipped"``.
+    but ``precision``) appends it: ``"gps+mpc+uniform"``, ``"wnepo+clipped"``; so does a σ set at the switch to
+    PPO (``algo.switch_std``): ``"wnepo+mpc+uniform+std0.6"``.
 
     Example:
         >>> method_id("td3", None, "fifo", 1_000_000), method_id("td3", None, "fifo", 100_000)
@@ -49,17 +53,19 @@ def method_id(algo: str | None, expert: str | None, buffer: str | None = None,
         return algo
     parts = [algo] + ([] if expert in (None, "lqr") else [expert])
     parts += [] if imitation_weights in (None, "precision") else [str(imitation_weights)]
+    parts += [] if not isinstance(switch_std, int | float) or isinstance(switch_std, bool) else [
+        f"{SWITCH_STD_TAG}{float(switch_std):g}"]
     return "+".join(parts)
 
 
 def config_method_id(config) -> str | None:
     """:func:`method_id` of a run's config: a composed ``DictConfig`` or the plain mapping that
     ``.hydra/config.yaml`` holds (``algo.name``, ``expert.name``, ``buffer.kind``, ``algo.buffer_transitions``,
-    ``algo.badmm.imitation_weights``; any of them may be missing)."""
+    ``algo.badmm.imitation_weights``, ``algo.switch_std``; any of them may be missing)."""
     algo = config.get("algo") or {}
     return method_id(algo.get("name"), (config.get("expert") or {}).get("name"),
                      (config.get("buffer") or {}).get("kind"), algo.get("buffer_transitions"),
-                     (algo.get("badmm") or {}).get("imitation_weights"))
+                     (algo.get("badmm") or {}).get("imitation_weights"), algo.get("switch_std"))
 
 
 def method_order(algos: Iterable[str]) -> list[str]:
@@ -100,5 +106,20 @@ def label(algo: str) -> str:
     for kind, kind_label in (("weighted", "weighted"), ("fifo", "FIFO")):
         if base in BUFFER_METHODS and expert.startswith(kind) and expert != kind:
             return f"{name} ({kind_label} buffer of {expert[len(kind):]} transitions; beyond the paper)"
-    qualifiers = [EXPERT_LABELS.get(part, part) for part in expert.split("+")] if expert else []
+    qualifiers = [_qualifier(part) for part in expert.split("+")] if expert else []
     return f"{name} ({', '.join(qualifiers)})" if qualifiers else name
+
+
+def _qualifier(part: str) -> str:
+    """One ``+``-part of a method id as the label says it: ``"mpc"`` -> ``"MPC expert"``, ``"std0.6"`` ->
+    ``"σ 0.6 at the switch"``."""
+    if part in EXPERT_LABELS:
+        return EXPERT_LABELS[part]
+    if part.startswith(SWITCH_STD_TAG):
+        value = part[len(SWITCH_STD_TAG):]
+        try:
+            float(value)
+        except ValueError:
+            return part
+        return f"σ {value} at the switch"
+    return part

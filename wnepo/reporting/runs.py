@@ -141,7 +141,7 @@ def load_run(path: Path, root: Path, *, threshold: float = CONTACT_THRESHOLD_N, 
     run.results = results
     run.algo = method_id(str(results["algo"]), results.get("expert"), results.get("buffer"),
                          results.get("buffer_capacity_transitions"),
-                         results.get("imitation_weights", run.imitation_weights))
+                         results.get("imitation_weights", run.imitation_weights), results.get("switch_std"))
     run.env = str(results["env"])
     run.seed = results.get("seed", run.seed)
 
