@@ -1,0 +1,9 @@
+- +experiment=paper
+- env=biped_mathworks
+- expert=mpc
+- expert.episodes_per_condition=5
+- expert.cache_dir=outputs/mpc_cache
+- progress=false
+- algo=ilqg
+- seed=1
+- expert.eval_trials=10
