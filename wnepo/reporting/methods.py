@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
+from wnepo.errors import is_number
+
 #: The paper's methods in the order of its Table 3; other algos follow in alphabetical order.
 PAPER_ORDER = ("ilqg", "gps", "we_gps", "ppo", "we_ppo", "wnepo", "gps_ppo")
 LABELS = {"ilqg": "iLQG", "gps": "GPS", "we_gps": "WE-GPS", "ppo": "PPO", "we_ppo": "WE-PPO", "wnepo": "WNEPO",
@@ -53,8 +55,7 @@ def method_id(algo: str | None, expert: str | None, buffer: str | None = None,
         return algo
     parts = [algo] + ([] if expert in (None, "lqr") else [expert])
     parts += [] if imitation_weights in (None, "precision") else [str(imitation_weights)]
-    parts += [] if not isinstance(switch_std, int | float) or isinstance(switch_std, bool) else [
-        f"{SWITCH_STD_TAG}{float(switch_std):g}"]
+    parts += [f"{SWITCH_STD_TAG}{float(switch_std):g}"] if is_number(switch_std) else []
     return "+".join(parts)
 
 
