@@ -1,0 +1,7 @@
+- +experiment=paper
+- env=biped_mathworks
+- algo=gps_ppo
+- seed=1
+- algo.max_imitation_fraction=0.3
+- algo.time_limit_s=3000
+- progress=false
