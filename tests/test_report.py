@@ -572,17 +572,23 @@ def test_a_seed_repeated_within_a_method_is_noted(tmp_path):
 
 def test_the_cap_that_ended_each_run_is_listed_per_method(tmp_path):
     """results.json's stop_reason and episodes, seed by seed, under the method's label; a run from before the key
-    says so rather than passing for a full one."""
+    says so rather than passing for a full one, unless it spent its config's budget.episodes (only that cap
+    stops a run exactly there)."""
     sweep = tmp_path / "sweep"
     for name, algo, seed, reason in [("gps_biped_s1", "gps", 1, "budget.episodes"), ("gps_biped_s0", "gps", 0,
-                                      "converged"), ("ppo_biped_s0", "ppo", 0, None)]:
+                                      "converged"), ("ppo_biped_s0", "ppo", 0, None), ("ppo_biped_s1", "ppo", 1, None),
+                                     ("ppo_biped_s2", "ppo", 2, None)]:
         run = make_run(sweep, name, algo=algo, seed=seed, distance=1.0, returns=[1.0] * (3 + seed))
         if reason:
             results = json.loads((run / "results.json").read_text())
             (run / "results.json").write_text(json.dumps({**results, "stop_reason": reason}))
+        if algo == "ppo" and seed > 0:  # seed 1 spent its budget of 4 episodes, seed 2 stopped at 5 of 9
+            with (run / ".hydra" / "config.yaml").open("a") as config:
+                config.write(f"budget:\n  episodes: {4 if seed == 1 else 9}\n")
     assert main([str(sweep)]) == 0
     text = (sweep / "report" / "table3.md").read_text()
     section = text.split("## What ended each run")[1].split("##")[0]
     assert "- GPS: seed 0: `converged` at episode 3; seed 1: `budget.episodes` at episode 4" in section
-    assert "- PPO: seed 0: not recorded at episode 3" in section
+    assert ("- PPO: seed 0: not recorded at episode 3; seed 1: `budget.episodes` (from its config) at "
+            "episode 4; seed 2: not recorded at episode 5") in section
     assert section.index("- GPS:") < section.index("- PPO:")  # the paper's order

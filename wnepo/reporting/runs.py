@@ -46,6 +46,7 @@ class Run:
     env: str | None = None
     seed: int | None = None
     imitation_weights: str | None = None  # the guided methods' algo.badmm.imitation_weights, from the config
+    budget_episodes: int | None = None  # budget.episodes, from the config
     status: str = "ok"
     problem: str = ""
     notes: list[str] = field(default_factory=list)
@@ -90,7 +91,8 @@ def find_run_dirs(root: Path, exclude: Iterable[Path] = ()) -> list[Path]:
 
 
 def _read_run_config(run: Run) -> None:
-    """algo, env and seed from ``.hydra/config.yaml`` (used where ``results.json`` is missing or broken)."""
+    """algo, env and seed from ``.hydra/config.yaml`` (used where ``results.json`` is missing or broken), and
+    ``budget.episodes`` (what ended a run made before ``results.json`` had ``stop_reason``)."""
     config_path = run.path / ".hydra" / "config.yaml"
     if not config_path.is_file():
         return
@@ -102,6 +104,7 @@ def _read_run_config(run: Run) -> None:
         run.algo = config_method_id(config)
         run.env = (config.get("env") or {}).get("name")
         run.seed = config.get("seed")
+        run.budget_episodes = (config.get("budget") or {}).get("episodes")
     except (yaml.YAMLError, AttributeError) as err:
         run.notes.append(f"{config_path.name}: unreadable ({type(err).__name__})")
 

@@ -105,16 +105,24 @@ WALK_DEFINITION = (f"`time_to_walk_episode`, the first training episode at which
 def cap_lines(methods: list[MethodSummary]) -> list[str]:
     """One line per method: the key that ended each seed's training (``results.json``'s ``stop_reason``: a
     budget, a wall-clock cap, Algorithm 1 line 10's test, the expert's episodes; 'not recorded' for runs made
-    before the key existed) and the episodes spent by then, so a capped run is never read as a full one."""
+    before the key existed, unless the run spent its config's ``budget.episodes``, which only that cap allows)
+    and the episodes spent by then, so a capped run is never read as a full one."""
     lines = []
     for method in methods:
         cells = []
         for run in method.runs:
-            reason = run.results.get("stop_reason")
-            cells.append(f"seed {run.seed}: {f'`{reason}`' if reason else 'not recorded'} at episode "
-                         f"{run.results.get('episodes')}")
+            cells.append(f"seed {run.seed}: {_stop_reason(run)} at episode {run.results.get('episodes')}")
         lines.append(f"- {label(method.algo)}: " + "; ".join(cells))
     return lines
+
+
+def _stop_reason(run: Run) -> str:
+    reason = run.results.get("stop_reason")
+    if reason:
+        return f"`{reason}`"
+    if run.budget_episodes is not None and run.results.get("episodes") == run.budget_episodes:
+        return "`budget.episodes` (from its config)"
+    return "not recorded"
 
 
 def efficiency_line(efficiency: dict) -> str:
