@@ -1,0 +1,10 @@
+- +experiment=paper
+- env=biped_mathworks
+- expert=mpc
+- expert.episodes_per_condition=5
+- expert.cache_dir=outputs/mpc_cache
+- progress=false
+- algo=wnepo
+- seed=2
+- algo.badmm.imitation_weights=uniform
+- algo.time_limit_s=3000
