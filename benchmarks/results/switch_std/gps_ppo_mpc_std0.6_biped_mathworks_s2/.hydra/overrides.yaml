@@ -1,0 +1,11 @@
+- +experiment=paper
+- env=biped_mathworks
+- expert=mpc
+- expert.episodes_per_condition=5
+- expert.cache_dir=outputs/mpc_cache
+- progress=false
+- algo=gps_ppo
+- seed=2
+- algo.badmm.imitation_weights=uniform
+- algo.switch_std=0.6
+- algo.time_limit_s=1800

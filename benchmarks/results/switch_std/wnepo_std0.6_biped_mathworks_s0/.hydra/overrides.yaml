@@ -1,0 +1,8 @@
+- +experiment=paper
+- env=biped_mathworks
+- progress=false
+- algo=wnepo
+- seed=0
+- algo.switch_std=0.6
+- algo.max_imitation_fraction=0.3
+- algo.time_limit_s=3000
